@@ -17,4 +17,14 @@ gymnasium.register(
     entry_point="jaxmerge.reference:IntentMergeEnv",
 )
 
-__all__ = ["CASES", "INTENTS", "TRIGGERS", "Scenario"]
+__all__ = ["CASES", "INTENTS", "TRIGGERS", "EnvParams", "EnvState", "IntentMerge", "Scenario"]
+
+
+def __getattr__(name):
+    # The JAX simulator is imported on first use, so the reference alone needs no JAX import.
+    if name in ("IntentMerge", "EnvParams", "EnvState"):
+        from jaxmerge import env, state
+
+        return {"IntentMerge": env.IntentMerge, "EnvParams": state.EnvParams,
+                "EnvState": state.EnvState}[name]
+    raise AttributeError(f"module 'jaxmerge' has no attribute {name!r}")

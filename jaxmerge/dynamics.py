@@ -1,0 +1,140 @@
+"""One integration sub-step of the whole road, and one policy step of sub-steps.
+
+Mirrors highway-env's `AbstractEnv._simulate`: on the first sub-step of a policy step the
+meta-actions of AV 1 (the agent) and AV 2 (the sender) are applied (`action_type.act`), then
+every sub-step `Road.act` runs each vehicle's decision in list order, `Road.step` moves all
+vehicles and then checks collisions in pair order.
+
+Decisions are sequential in highway-env only through MOBIL's abort rule, which reads the other
+vehicles' `target_lane_index`: a human deciding later sees the targets that earlier vehicles
+set in the same pass. The targets are therefore updated slot by slot (a static loop of six);
+everything that does not depend on the order is computed for all vehicles at once.
+
+Written for one environment (batch with `jax.vmap`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmerge import collision, control, kinematics, road, traffic
+from jaxmerge import scenario as sc
+from jaxmerge.state import VehicleState
+
+DT = 1.0 / sc.SIMULATION_FREQUENCY  # s
+HUMANS = np.arange(2, sc.NUM_VEHICLES)  # IDMVehicle slots
+AVS = np.array([0, 1])  # MDPVehicle slots: AV 1, AV 2
+IS_HUMAN = np.isin(np.arange(sc.NUM_VEHICLES), HUMANS)
+TARGET_SPEEDS = (sc.AV1_TARGET_SPEEDS, sc.AV2_TARGET_SPEEDS)
+
+
+def apply_meta_actions(vehicles: VehicleState, actions) -> VehicleState:
+    """`action_type.act` for AV 1 and the sender's act for AV 2: (2,) int actions (IDLE = none).
+
+    `ControlledVehicle.act(action)` runs `follow_road` first, then changes the targets.
+    """
+    s, r = road.local_coordinates(vehicles.position[:2])
+    target_lane = control.follow_road(vehicles.target_lane[:2], s)
+    lanes, speeds = [], []
+    for slot in (0, 1):
+        lane, speed = control.apply_meta_action(
+            actions[slot], target_lane[slot], vehicles.target_speed[slot], vehicles.speed[slot],
+            s[slot], r[slot], TARGET_SPEEDS[slot])
+        lanes.append(lane)
+        speeds.append(speed)
+    return vehicles.replace(
+        target_lane=vehicles.target_lane.at[:2].set(jnp.stack(lanes)),
+        target_speed=vehicles.target_speed.at[:2].set(jnp.stack(speeds)))
+
+
+def decide(vehicles: VehicleState):
+    """`Road.act`: every vehicle's targets and (steering, acceleration) commands.
+
+    Returns:
+        (vehicles with updated target_lane and timer, steering (6,) rad, acceleration (6,) m/s^2).
+    """
+    v = vehicles
+    s, r = road.local_coordinates(v.position)  # (6, L)
+    objects = traffic.make_objects(v.position, v.heading, v.speed, v.target_speed, v.lane)
+    on_lanes = traffic.objects_on_lanes(s, r)
+    ids = np.arange(sc.NUM_VEHICLES)
+
+    # A crashed IDM vehicle returns from `act` before anything; MDP vehicles always act.
+    acts = ~(v.crashed & IS_HUMAN)
+    followed = jnp.where(acts, control.follow_road(v.target_lane, s), v.target_lane)
+
+    # MOBIL, for humans on their target lane whose timer fires (`do_every`: delay < timer).
+    front_current, _ = traffic.neighbours(objects, on_lanes, ids, v.lane[:, None])
+    front_current = front_current[:, 0]  # (6, O)
+    h = HUMANS
+    mobil_target = traffic.mobil_choice(objects, on_lanes, h, v.lane[h], followed[h], s[h], r[h],
+                                        front_current[h])
+    on_target = v.lane == followed
+    fires = acts & IS_HUMAN & on_target & (traffic.LANE_CHANGE_DELAY < v.timer)
+    timer = jnp.where(fires, 0.0, v.timer)
+
+    # The abort rule, in list order: slot i reads the targets of slots < i as already decided
+    # in this pass and of slots > i as they were before it.
+    close_ahead = traffic.abort_conditions(objects)  # (6, 6)
+    same_road = jnp.asarray(road.LANE_ROAD)[v.lane] == jnp.asarray(road.LANE_ROAD)[followed]
+    targets = v.target_lane
+    for i in range(sc.NUM_VEHICLES):
+        new_target = followed[i]
+        if IS_HUMAN[i]:
+            heading_there = (v.lane != new_target) & (targets == new_target)
+            abort = jnp.any(close_ahead[i] & heading_there)
+            changing = acts[i] & ~on_target[i] & same_road[i]
+            new_target = jnp.where(changing & abort, v.lane[i], new_target)
+            mobil_here = mobil_target[i - HUMANS[0]]
+            new_target = jnp.where(fires[i], mobil_here, new_target)
+        targets = targets.at[i].set(new_target)
+
+    # Low-level commands on the final targets.
+    s_target = control.select_lane(s, targets)
+    r_target = control.select_lane(r, targets)
+    steering = control.steering_control(s_target, r_target, targets == road.SINE_LANE,
+                                        v.heading, v.speed)
+    speed_command = control.speed_control(v.target_speed, v.speed)
+
+    # IDM on the current lane, and on the target lane while changing lanes.
+    me = objects.slots(ids)
+    idm_current = traffic.idm_acceleration(me, True, objects.pick(front_current),
+                                           jnp.any(front_current, -1))
+    front_target, _ = traffic.neighbours(objects, on_lanes, ids, targets[:, None])
+    front_target = front_target[:, 0]
+    idm_target = traffic.idm_acceleration(me, True, objects.pick(front_target),
+                                          jnp.any(front_target, -1))
+    idm = jnp.where(v.lane != targets, jnp.minimum(idm_current, idm_target), idm_current)
+    idm = jnp.clip(idm, -traffic.ACC_MAX, traffic.ACC_MAX)
+    acceleration = jnp.where(IS_HUMAN, idm, speed_command)
+    return v.replace(target_lane=targets, timer=timer), steering, acceleration
+
+
+def substep(vehicles: VehicleState) -> VehicleState:
+    """`Road.act` then `Road.step(dt)`: decisions, integration, lanes, collisions."""
+    vehicles, steering, acceleration = decide(vehicles)
+    position, heading, speed, crashed = kinematics.integrate(
+        vehicles.position, vehicles.heading, vehicles.speed, steering, acceleration,
+        vehicles.crashed, vehicles.impact, vehicles.has_impact, DT)
+    timer = jnp.where(IS_HUMAN, vehicles.timer + DT, vehicles.timer)  # `IDMVehicle.step`
+    lane = road.closest_lane(position, heading)  # `Vehicle.on_state_update`
+
+    obstacle = jnp.asarray(sc.OBSTACLE_POSITION, position.dtype)[None]
+    all_position = jnp.concatenate([position, obstacle], axis=0)
+    all_heading = jnp.concatenate([heading, jnp.zeros((1,), heading.dtype)])
+    all_speed = jnp.concatenate([speed, jnp.zeros((1,), speed.dtype)])
+    intersecting, will_intersect, translation = collision.pair_tests(
+        all_position, all_heading, all_speed, DT)
+    crashed, impact, has_impact = collision.resolve(
+        crashed, jnp.zeros_like(vehicles.impact), jnp.zeros_like(vehicles.has_impact),
+        intersecting, will_intersect, translation)
+    return vehicles.replace(position=position, heading=heading, speed=speed, lane=lane,
+                            crashed=crashed, impact=impact, has_impact=has_impact, timer=timer)
+
+
+def policy_step(vehicles: VehicleState, actions) -> VehicleState:
+    """One policy step: the meta-actions (2,) of AV 1 and AV 2, then SUBSTEPS sub-steps."""
+    vehicles = apply_meta_actions(vehicles, actions)
+    return jax.lax.fori_loop(0, sc.SUBSTEPS, lambda _, vs: substep(vs), vehicles)

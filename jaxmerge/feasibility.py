@@ -1,0 +1,366 @@
+"""Whether the scenario is worth learning: the checks behind SCENARIO.md's placement constraints.
+
+Two questions, both answered with the highway-env reference (`jaxmerge.reference`):
+
+(a) Sender safety. AV 2 is an `MDPVehicle` that never brakes for anyone, so the humans must be
+    placed where its blind compliance does not hit them. `sender_safety` runs each of the ten
+    (intent, trigger) cases from jittered starts with AV 1 kept on the ramp (it takes SLOWER at
+    every step, so it stays at its lowest target speed, 20 m/s, and never changes lane) and
+    counts AV 2's collisions. Each run lasts the full `MAX_EPISODE_STEPS` = 20 policy steps and
+    is *not* cut when AV 1 hits the obstacle at x = 310 m (it does, at about step 12): 20 steps
+    is the longest an episode can last, so AV 2 must be safe over all of them. Only AV 2's crash
+    flag counts; AV 1's crash on the obstacle is expected.
+
+(b) The intent matters. `plan_scores` scores a fixed set of open-loop receiver plans (AV 1's
+    action at every policy step, decided before the episode starts) in each case, from the
+    nominal start: the score is the episode's cumulative reward. `intent_value` compares the
+    best plan of each case with the best single plan for all cases (weighted as training draws
+    them: intent uniform, then trigger uniform). The gap is the value, to an open-loop receiver,
+    of knowing the case; the plans' merge positions relative to AV 2 show *how* the intent
+    changes the best merge (SCENARIO.md: ahead of AV 2 when it slows down or leaves the lane,
+    behind it when it speeds up or stays).
+
+The plan set (`receiver_plans`): at each of the first `speed_steps` policy steps one of IDLE,
+FASTER, SLOWER; IDLE after; and at most one LANE_LEFT, at any step after the speed steps (the
+merge). Before it merges AV 1 only changes its own target speed, so this covers every speed
+profile AV 1 can choose during the approach and every merge time.
+
+Cost: one policy step of the reference is a few tens of ms, so `plan_scores` shares work
+between plans: plans with a common prefix share the simulation of that prefix (the env is
+deep-copied at each branch), and an action that leaves AV 1's state unchanged (SLOWER at the
+lowest target speed, LANE_LEFT before the merge lane) is merged with IDLE.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import itertools
+import math
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from jaxmerge import scenario as sc
+from jaxmerge.reference import IntentMergeEnv
+
+Case = tuple[str, float | None]
+HumanStart = tuple[int, float, float]  # lane id, s (m), speed (m/s)
+
+# AV 1's action while it is kept off the highway in check (a): SLOWER keeps its target speed at
+# the lowest, 20 m/s, and never changes lane (IDLE would too from the nominal start; SLOWER also
+# holds if a start ever gave AV 1 a higher target).
+HOLD_ACTION = sc.ACTION_ID["SLOWER"]
+SPEED_ACTIONS = (sc.ACTION_ID["IDLE"], sc.ACTION_ID["FASTER"], sc.ACTION_ID["SLOWER"])
+MERGE_ACTION = sc.ACTION_ID["LANE_LEFT"]
+IDLE = sc.ACTION_ID["IDLE"]
+
+
+# --------------------------------------------------------------------------------------------
+# Placements: AV 1's start on the ramp and the humans' nominal starts.
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Placement:
+    """The decided part of a start: AV 1's s on the ramp j-k and the four humans' nominal starts.
+
+    Attributes:
+        av1_s: AV 1's longitudinal position (m) on the ramp lane j-k (AV 1's speed and AV 2's
+            whole start are the paper's, from `scenario.py`).
+        humans: four (lane id, s in m, speed in m/s) nominal human starts, in slot order.
+    """
+
+    av1_s: float
+    humans: tuple[HumanStart, ...]
+
+    @classmethod
+    def current(cls) -> Placement:
+        """The placement written in `scenario.py` (`AV1_START`, `HUMAN_STARTS`)."""
+        return cls(av1_s=sc.AV1_START[1], humans=tuple(sc.HUMAN_STARTS))
+
+    def nominal(self, intent: str, trigger: float | None, sharing: bool = True) -> sc.Scenario:
+        """The unjittered start of a case under this placement."""
+        av1 = (sc.AV1_START[0], self.av1_s, sc.AV1_START[2])
+        starts = (av1, sc.AV2_START) + tuple(self.humans)
+        return sc.Scenario(intent=intent, trigger=trigger, sharing=sharing,
+                           lanes=tuple(start[0] for start in starts),
+                           longitudinal=tuple(start[1] for start in starts),
+                           speeds=tuple(start[2] for start in starts))
+
+    def jittered(self, intent: str, trigger: float | None, rng: np.random.Generator,
+                 sharing: bool = True) -> sc.Scenario:
+        """A jittered start of a case: the same draws, in the same order, as `Scenario.sample`
+        with a given intent and trigger (s uniform +-5 m, then speed uniform +-1 m/s)."""
+        base = self.nominal(intent, trigger, sharing)
+        s_jitter = rng.uniform(-sc.HUMAN_S_JITTER, sc.HUMAN_S_JITTER, sc.NUM_HUMANS)
+        v_jitter = rng.uniform(-sc.HUMAN_SPEED_JITTER, sc.HUMAN_SPEED_JITTER, sc.NUM_HUMANS)
+        return dataclasses.replace(
+            base,
+            longitudinal=base.longitudinal[:2] + tuple(
+                s + ds for s, ds in zip(base.longitudinal[2:], s_jitter, strict=True)),
+            speeds=base.speeds[:2] + tuple(
+                v + dv for v, dv in zip(base.speeds[2:], v_jitter, strict=True)),
+        )
+
+    def margins(self) -> tuple[float, ...]:
+        """Each human's distance (m) from its nominal s to the nearer end of its lane; at least
+        `HUMAN_S_JITTER` keeps every jittered start on the lane."""
+        return tuple(min(s, sc.LANES[lane].length - s) for lane, s, _ in self.humans)
+
+
+def case_name(case: Case) -> str:
+    """'IDLE', 'LANE_LEFT@220', ...: a case as written in tables."""
+    intent, trigger = case
+    return intent if trigger is None else f"{intent}@{trigger:g}"
+
+
+def case_weights(cases: Sequence[Case] = sc.CASES) -> np.ndarray:
+    """(len(cases),) the probability training gives each case: intent uniform over the four
+    intents, then trigger uniform over the intent's three (IDLE 1/4, every other case 1/12),
+    renormalised over the given cases."""
+    weights = np.array([1.0 / len(sc.INTENTS) / max(len(sc.TRIGGERS[intent]), 1)
+                        for intent, _ in cases])
+    return weights / weights.sum()
+
+
+def _new_env() -> IntentMergeEnv:
+    return IntentMergeEnv(scenario=sc.Scenario.nominal("IDLE"))
+
+
+# --------------------------------------------------------------------------------------------
+# (a) Sender safety.
+# --------------------------------------------------------------------------------------------
+def sender_crashes(scenario: sc.Scenario, env: IntentMergeEnv | None = None,
+                   horizon: int = sc.MAX_EPISODE_STEPS) -> bool:
+    """Whether AV 2 collides within `horizon` policy steps while AV 1 is held on the ramp.
+
+    The run is not cut at AV 1's termination (its crash into the obstacle at x = 310 m): see the
+    module docstring. A crashed vehicle keeps `crashed` set, so the flag at the end tells.
+    """
+    env = env or _new_env()
+    env.reset(options={"scenario": scenario})
+    for _ in range(horizon):
+        env.step(HOLD_ACTION)
+        if env.sender.crashed:
+            return True
+    return False
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyResult:
+    """AV 2's collisions over jittered starts of one case."""
+
+    case: Case
+    starts: int
+    crashes: int
+
+    @property
+    def collision_free_rate(self) -> float:
+        """Share of starts (0-1) in which AV 2 did not collide."""
+        return 1.0 - self.crashes / self.starts
+
+
+def sender_safety(placement: Placement, starts: int, seed: int = 0,
+                  cases: Sequence[Case] = sc.CASES) -> list[SafetyResult]:
+    """AV 2's collision count per case over `starts` jittered starts (check (a)).
+
+    Case k's starts are drawn from `np.random.default_rng([seed, k])`, k its index in
+    `scenario.CASES`, so a case's starts do not depend on which other cases are run.
+    """
+    env = _new_env()
+    results = []
+    for case in cases:
+        rng = np.random.default_rng([seed, sc.CASES.index(case)])
+        crashes = sum(sender_crashes(placement.jittered(*case, rng), env)
+                      for _ in range(starts))
+        results.append(SafetyResult(case, starts, crashes))
+    return results
+
+
+# --------------------------------------------------------------------------------------------
+# (b) Receiver plans.
+# --------------------------------------------------------------------------------------------
+def receiver_plans(speed_steps: int = 4,
+                   horizon: int = sc.MAX_EPISODE_STEPS) -> tuple[tuple[int, ...], ...]:
+    """The open-loop plans of check (b), each AV 1's action (highway-env id) at policy steps
+    1..horizon.
+
+    At steps 1..speed_steps one of IDLE, FASTER, SLOWER; IDLE after; and at most one LANE_LEFT,
+    at one of the steps speed_steps+1..horizon (or none: AV 1 then hits the obstacle). Ordered
+    so that, among plans with equal scores, the first has the fewest speed changes.
+    """
+    plans = []
+    for prefix in itertools.product(SPEED_ACTIONS, repeat=speed_steps):
+        for merge_step in [*range(speed_steps + 1, horizon + 1), None]:
+            actions = list(prefix) + [IDLE] * (horizon - speed_steps)
+            if merge_step is not None:
+                actions[merge_step - 1] = MERGE_ACTION
+            plans.append(tuple(actions))
+    return tuple(sorted(plans, key=lambda p: (sum(a != IDLE for a in p[:speed_steps]), p)))
+
+
+def describe_plan(plan: Sequence[int], steps: int | None = None) -> str:
+    """A plan in words: its non-IDLE actions with their policy steps (1-based), e.g.
+    'FASTER@1 FASTER@2 LANE_LEFT@7'; 'IDLE' if it has none. `steps` cuts it at the episode's
+    end, so that actions the episode never reached are not listed."""
+    steps = len(plan) if steps is None else steps
+    words = [f"{sc.ACTIONS[a]}@{t + 1}" for t, a in enumerate(plan[:steps]) if a != IDLE]
+    return " ".join(words) or "IDLE"
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """One episode of a plan in one case.
+
+    Attributes:
+        score: cumulative reward.
+        steps: policy steps until the episode ended.
+        crashed: AV 1 crashed.
+        merge_step: the policy step of the merge (-1: AV 1 never merged).
+        lead: AV 1's x minus AV 2's x (m) at the end of the merge step (nan: no merge);
+            positive when AV 1 merged ahead of AV 2.
+        sender_crashed: AV 2 crashed during the episode.
+    """
+
+    score: float
+    steps: int
+    crashed: bool
+    merge_step: int
+    lead: float
+    sender_crashed: bool
+
+
+def _av1_key(env: IntentMergeEnv) -> tuple:
+    """AV 1's full state after a step: equal keys after two actions from the same state mean
+    the two actions had the same effect (the dynamics are deterministic)."""
+    v = env.vehicle
+    return (tuple(v.position), v.heading, v.speed, v.target_speed, v.speed_index,
+            v.target_lane_index, v.crashed)
+
+
+def plan_scores(scenario: sc.Scenario, plans: Sequence[Sequence[int]],
+                env: IntentMergeEnv | None = None) -> list[Outcome]:
+    """Every plan's `Outcome` in one start; equal to running each plan with `rollout`.
+
+    Simulates the trie of plan prefixes depth-first, deep-copying the env where plans branch.
+    """
+    env = env or _new_env()
+    env.reset(options={"scenario": scenario})
+    outcomes: list[Outcome | None] = [None] * len(plans)
+
+    def expand(env: IntentMergeEnv, members: list[int], depth: int, score: float,
+               merge: tuple[int, float]) -> None:
+        groups: dict[int, list[int]] = {}
+        for i in members:
+            groups.setdefault(plans[i][depth], []).append(i)
+        # Step each distinct action (IDLE first, so that no-op actions join it), then merge the
+        # groups whose action had the same effect.
+        children: dict[tuple, list] = {}
+        ordered = sorted(groups, key=lambda a: a != IDLE)
+        for k, action in enumerate(ordered):
+            child = env if k == len(ordered) - 1 else copy.deepcopy(env)
+            _, reward, terminated, truncated, info = child.step(action)
+            key = _av1_key(child)
+            if key in children:
+                children[key][1].extend(groups[action])
+                continue
+            child_merge = merge
+            if info["merge_step"] == child.policy_steps:
+                child_merge = (child.policy_steps,
+                               float(child.vehicle.position[0] - child.sender.position[0]))
+            children[key] = [child, list(groups[action]), score + reward, child_merge,
+                             terminated or truncated or depth + 1 == len(plans[members[0]])]
+        for child, group, child_score, child_merge, done in children.values():
+            if done:
+                outcome = Outcome(score=child_score, steps=child.policy_steps,
+                                  crashed=bool(child.vehicle.crashed), merge_step=child_merge[0],
+                                  lead=child_merge[1], sender_crashed=bool(child.sender.crashed))
+                for i in group:
+                    outcomes[i] = outcome
+            else:
+                expand(child, group, depth + 1, child_score, child_merge)
+
+    expand(env, list(range(len(plans))), 0, 0.0, (-1, math.nan))
+    return outcomes
+
+
+def rollout(scenario: sc.Scenario, plan: Sequence[int],
+            env: IntentMergeEnv | None = None) -> Outcome:
+    """One plan's `Outcome`, by running the episode plainly (the check on `plan_scores`)."""
+    env = env or _new_env()
+    env.reset(options={"scenario": scenario})
+    score, merge = 0.0, (-1, math.nan)
+    for action in plan:
+        _, reward, terminated, truncated, info = env.step(action)
+        score += reward
+        if info["merge_step"] == env.policy_steps:
+            merge = (env.policy_steps, float(env.vehicle.position[0] - env.sender.position[0]))
+        if terminated or truncated:
+            break
+    return Outcome(score=score, steps=env.policy_steps, crashed=bool(env.vehicle.crashed),
+                   merge_step=merge[0], lead=merge[1], sender_crashed=bool(env.sender.crashed))
+
+
+@dataclasses.dataclass(frozen=True)
+class IntentValue:
+    """Check (b)'s figures over a set of cases.
+
+    Attributes:
+        cases: the cases, in order.
+        weights: (n_cases,) each case's probability under training's draw.
+        scores: (n_cases, n_plans) cumulative reward of each plan in each case.
+        best: (n_cases,) index of each case's best plan (the first among equals).
+        common: index of the best single plan for all cases (highest weighted mean score).
+    """
+
+    cases: tuple[Case, ...]
+    weights: np.ndarray
+    scores: np.ndarray
+    best: np.ndarray
+    common: int
+
+    @property
+    def best_scores(self) -> np.ndarray:
+        """(n_cases,) each case's best score."""
+        return self.scores[np.arange(len(self.cases)), self.best]
+
+    @property
+    def common_scores(self) -> np.ndarray:
+        """(n_cases,) the best single plan's score in each case."""
+        return self.scores[:, self.common]
+
+    @property
+    def informed(self) -> float:
+        """Weighted mean of the per-case best scores: what knowing the case allows."""
+        return float(self.weights @ self.best_scores)
+
+    @property
+    def uninformed(self) -> float:
+        """Weighted mean score of the best single plan: the best without knowing the case."""
+        return float(self.weights @ self.common_scores)
+
+    @property
+    def value(self) -> float:
+        """informed - uninformed (>= 0): the value of knowing the case, in reward."""
+        return self.informed - self.uninformed
+
+    def regret(self) -> np.ndarray:
+        """(n_cases, n_cases): entry [i, j] is how much case j's best score exceeds the score
+        in case j of case i's best plan (0 on the diagonal); > 0 means case i's best plan is
+        not optimal in case j."""
+        best_in = self.best_scores[None, :]
+        return best_in - self.scores[:, self.best].T
+
+
+def intent_value(scores: np.ndarray, cases: Sequence[Case] = sc.CASES) -> IntentValue:
+    """Check (b)'s figures from a (n_cases, n_plans) score table."""
+    scores = np.asarray(scores, dtype=np.float64)
+    weights = case_weights(cases)
+    return IntentValue(cases=tuple(cases), weights=weights, scores=scores,
+                       best=np.argmax(scores, axis=1), common=int(np.argmax(weights @ scores)))
+
+
+def score_table(placement: Placement, plans: Sequence[Sequence[int]],
+                cases: Iterable[Case] = sc.CASES) -> list[list[Outcome]]:
+    """Each case's plan outcomes from the nominal start of `placement`: [case][plan]."""
+    env = _new_env()
+    return [plan_scores(placement.nominal(*case), plans, env) for case in cases]
