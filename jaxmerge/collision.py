@@ -2,16 +2,26 @@
 
 `Road.step` checks, after moving every vehicle, the pairs (i, j > i) in list order and then
 each vehicle against the obstacle. Each check is a separating-axis test of the two rectangles
-over the 8 edge normals, with a "will intersect" variant that sweeps the first rectangle by the
-relative displacement over dt; a will-intersect sets an impact (half each, or all of it for the
-vehicle hitting the obstacle) applied at the next step, and an intersection crashes both.
-A later pair overwrites an earlier pair's impact on the same vehicle, as in highway-env.
+over their edge normals, with a "will intersect" variant that sweeps the first rectangle by
+the relative displacement over dt; a will-intersect sets an impact (half each, or all of it
+for a vehicle hitting the obstacle) applied at the next step, and an intersection crashes
+both. A later pair overwrites an earlier pair's impact on the same vehicle.
+
+How this differs from highway-env's code, not its results: a rectangle's corners projected on
+an axis n span centre.n +- (L/2 |u.n| + W/2 |w.n|) (u, w its unit axes), which is what the
+corner-by-corner projection computes, up to rounding (~1e-15 m in float64); and opposite edges
+give the same axis, so each rectangle contributes its 2 axes rather than 4 normals (in
+highway-env's edge order, so that the first minimum picks the same axis). The 21 checked
+pairs are laid out by static slices (no gathers) and tested as flat arrays of scalars; the
+impacts of the sequential pair loop are resolved with masks: for each vehicle, the last pair
+in `Road.step`'s order that will intersect it sets its impact.
 
 Written for one environment (batch with `jax.vmap`).
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,104 +33,126 @@ OBSTACLE_WIDTH = 2.0  # m, `RoadObject.WIDTH`
 NUM_OBJECTS = sc.NUM_VEHICLES + 1
 OBSTACLE = sc.NUM_VEHICLES
 
+HALF_LENGTH = np.array([VEHICLE_LENGTH] * sc.NUM_VEHICLES + [OBSTACLE_LENGTH]) / 2  # (O,) m
+HALF_WIDTH = np.array([VEHICLE_WIDTH] * sc.NUM_VEHICLES + [OBSTACLE_WIDTH]) / 2  # (O,) m
+DIAGONAL = np.sqrt((2 * HALF_LENGTH) ** 2 + (2 * HALF_WIDTH) ** 2)  # `RoadObject.diagonal`
+
 # The checks in `Road.step`'s order: for each i, the vehicles after it, then the obstacle.
 PAIRS = tuple((i, j) for i in range(sc.NUM_VEHICLES)
               for j in list(range(i + 1, sc.NUM_VEHICLES)) + [OBSTACLE])
-PAIR_A = np.array([a for a, _ in PAIRS])
-PAIR_B = np.array([b for _, b in PAIRS])
-LENGTHS = np.array([VEHICLE_LENGTH] * sc.NUM_VEHICLES + [OBSTACLE_LENGTH])
-WIDTHS = np.array([VEHICLE_WIDTH] * sc.NUM_VEHICLES + [OBSTACLE_WIDTH])
-DIAGONALS = np.sqrt(LENGTHS**2 + WIDTHS**2)  # `RoadObject.diagonal`
-
-
-def polygons(position, heading):
-    """`RoadObject.polygon` without the closing point: (O, 4, 2) corners (m)."""
-    half_l = LENGTHS[:, None] / 2
-    half_w = WIDTHS[:, None] / 2
-    px = np.concatenate([-half_l, -half_l, +half_l, +half_l], axis=1)  # (O, 4)
-    py = np.concatenate([-half_w, +half_w, +half_w, -half_w], axis=1)
-    c, s = jnp.cos(heading)[:, None], jnp.sin(heading)[:, None]
-    x = (c * px + (-s) * py) + position[:, 0:1]
-    y = (s * px + c * py) + position[:, 1:2]
-    return jnp.stack([x, y], axis=-1)
-
-
-def edge_normals(corners):
-    """(O, 4, 2) unit normals of the edges p_k -> p_{k+1}: (p1y - p2y, p2x - p1x) / norm."""
-    p1 = corners
-    p2 = jnp.roll(corners, -1, axis=-2)
-    normal = jnp.stack([-p2[..., 1] + p1[..., 1], p2[..., 0] - p1[..., 0]], axis=-1)
-    return normal / jnp.sqrt(normal[..., 0] ** 2 + normal[..., 1] ** 2)[..., None]
+# INVOLVES[k, p]: vehicle k is in pair p. SHARE[k, p]: the part of pair p's translation that
+# becomes k's impact: +1/2 as its first object, -1/2 as its second, +1 against the obstacle.
+INVOLVES = np.zeros((sc.NUM_VEHICLES, len(PAIRS)), bool)
+SHARE = np.zeros((sc.NUM_VEHICLES, len(PAIRS)))
+for _p, (_a, _b) in enumerate(PAIRS):
+    INVOLVES[_a, _p] = True
+    SHARE[_a, _p] = 1.0 if _b == OBSTACLE else 0.5
+    if _b != OBSTACLE:
+        INVOLVES[_b, _p] = True
+        SHARE[_b, _p] = -0.5
 
 
 def _interval_distance(min_a, max_a, min_b, max_b):
+    """`utils.interval_distance`: negative when the intervals overlap."""
     return jnp.where(min_a < min_b, min_b - max_a, min_a - max_b)
+
+
+def _pairs(values):
+    """(..., O) per-object values -> (..., P) for the first and second object of each pair.
+
+    Built from static slices (no gather): XLA fuses them with the arithmetic that follows.
+    """
+    first = jnp.concatenate([jnp.broadcast_to(values[..., i:i + 1], values.shape[:-1] + (
+        NUM_OBJECTS - 1 - i,)) for i in range(sc.NUM_VEHICLES)], axis=-1)
+    second = jnp.concatenate([values[..., i + 1:] for i in range(sc.NUM_VEHICLES)], axis=-1)
+    return first, second
+
+
+# `_pairs` lists, for each i, the objects after it: the vehicles then the obstacle, which is
+# `PAIRS`' order.
+assert [(a, b) for a in range(sc.NUM_VEHICLES) for b in range(a + 1, NUM_OBJECTS)] == list(PAIRS)
 
 
 def pair_tests(position, heading, speed, dt: float):
     """The collision test of every pair in `PAIRS`.
 
     Args:
-        position: (O, 2) m; heading: (O,) rad; speed: (O,) m/s (the obstacle's are constant).
+        position: (O, 2) m; heading: (O,) rad; speed: (O,) m/s, the obstacle last.
         dt: s, the sweep of the will-intersect test.
 
     Returns:
-        (intersecting, will_intersect, translation): (P,), (P,), (P, 2) m.
+        (intersecting, will_intersect, translation): (P,), (P,) bool, (P, 2) m.
+
+    Every quantity is a (P,) array of scalars (no trailing vector axes), so that XLA's CPU
+    backend fuses the whole test into a few vectorised loops over the batch.
     """
-    corners = polygons(position, heading)
-    normals = edge_normals(corners)
-    velocity = speed[:, None] * jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
-    a_corners, b_corners = corners[PAIR_A], corners[PAIR_B]  # (P, 4, 2)
-    axes = jnp.concatenate([normals[PAIR_A], normals[PAIR_B]], axis=1)  # (P, 8, 2)
+    # The barrier materialises the per-object values once: without it XLA fuses the
+    # trigonometry into every pair's consumer and evaluates it 21 times over.
+    cos, sin, position, speed = jax.lax.optimization_barrier(
+        (jnp.cos(heading), jnp.sin(heading), position, speed))
+    ax_, bx = _pairs(position[..., 0])
+    ay, by = _pairs(position[..., 1])
+    ac, bc = _pairs(cos)
+    as_, bs = _pairs(sin)
+    a_speed, b_speed = _pairs(speed)
+    a_hl, b_hl = _pairs(jnp.asarray(HALF_LENGTH, position.dtype))
+    a_hw, b_hw = _pairs(jnp.asarray(HALF_WIDTH, position.dtype))
+    a_diag, b_diag = _pairs(jnp.asarray(DIAGONAL, position.dtype))
+    # Relative displacement over dt: velocity_a dt - velocity_b dt.
+    disp_x = (a_speed * ac) * dt - (b_speed * bc) * dt
+    disp_y = (a_speed * as_) * dt - (b_speed * bs) * dt
 
-    def project(points):  # (P, 4, 2) on (P, 8, 2) -> (P, 8) min, max
-        dots = (points[:, None, :, 0] * axes[:, :, None, 0]
-                + points[:, None, :, 1] * axes[:, :, None, 1])
-        return jnp.min(dots, axis=-1), jnp.max(dots, axis=-1)
+    # Axes in highway-env's edge-normal order: a's length axis u, a's width axis w, then b's.
+    axes = ((ac, as_), (-as_, ac), (bc, bs), (-bs, bc))
+    separated = jnp.zeros(ax_.shape, bool)
+    sweep_separated = jnp.zeros(ax_.shape, bool)
+    best_distance = best_nx = best_ny = None
+    for nx, ny in axes:
+        centre_a = ax_ * nx + ay * ny
+        centre_b = bx * nx + by * ny
+        extent_a = a_hl * jnp.abs(ac * nx + as_ * ny) + a_hw * jnp.abs(-as_ * nx + ac * ny)
+        extent_b = b_hl * jnp.abs(bc * nx + bs * ny) + b_hw * jnp.abs(-bs * nx + bc * ny)
+        min_a, max_a = centre_a - extent_a, centre_a + extent_a
+        min_b, max_b = centre_b - extent_b, centre_b + extent_b
+        separated = separated | (_interval_distance(min_a, max_a, min_b, max_b) > 0)
+        projection = disp_x * nx + disp_y * ny
+        swept_min = jnp.where(projection < 0, min_a + projection, min_a)
+        swept_max = jnp.where(projection < 0, max_a, max_a + projection)
+        distance = _interval_distance(swept_min, swept_max, min_b, max_b)
+        sweep_separated = sweep_separated | (distance > 0)
+        if best_distance is None:
+            best_distance, best_nx, best_ny = jnp.abs(distance), nx, ny
+        else:  # the first minimum wins, as highway-env's strict '<' update
+            better = jnp.abs(distance) < best_distance
+            best_distance = jnp.where(better, jnp.abs(distance), best_distance)
+            best_nx = jnp.where(better, nx, best_nx)
+            best_ny = jnp.where(better, ny, best_ny)
 
-    min_a, max_a = project(a_corners)
-    min_b, max_b = project(b_corners)
-    separated = _interval_distance(min_a, max_a, min_b, max_b) > 0
-    displacement = velocity[PAIR_A] * dt - velocity[PAIR_B] * dt  # (P, 2)
-    projection = axes[..., 0] * displacement[:, None, 0] + axes[..., 1] * displacement[:, None, 1]
-    swept_min = jnp.where(projection < 0, min_a + projection, min_a)
-    swept_max = jnp.where(projection < 0, max_a, max_a + projection)
-    distance = _interval_distance(swept_min, swept_max, min_b, max_b)
-    intersecting = ~jnp.any(separated, axis=-1)
-    will_intersect = ~jnp.any(distance > 0, axis=-1)
-    best = jnp.argmin(jnp.abs(distance), axis=-1)  # first minimum, as the strict '<' update
-    best_axis = jnp.take_along_axis(axes, best[:, None, None], axis=1)[:, 0]
-    best_distance = jnp.take_along_axis(jnp.abs(distance), best[:, None], axis=1)[:, 0]
-    centre_difference = jnp.mean(a_corners, axis=1) - jnp.mean(b_corners, axis=1)
-    toward = (centre_difference[:, 0] * best_axis[:, 0]
-              + centre_difference[:, 1] * best_axis[:, 1]) > 0
-    translation = best_distance[:, None] * jnp.where(toward[:, None], best_axis, -best_axis)
-
+    # The translation points from b to a along the chosen axis.
+    dx, dy = ax_ - bx, ay - by
+    sign = jnp.where(dx * best_nx + dy * best_ny > 0, 1.0, -1.0)
+    translation = jnp.stack([best_distance * sign * best_nx, best_distance * sign * best_ny],
+                            axis=-1)
     # `_is_colliding`'s spherical pre-check, with the first object's speed only.
-    gap = position[PAIR_B] - position[PAIR_A]
-    near = ~(jnp.sqrt(gap[:, 0] ** 2 + gap[:, 1] ** 2)
-             > (DIAGONALS[PAIR_A] + DIAGONALS[PAIR_B]) / 2 + speed[PAIR_A] * dt)
-    return intersecting & near, will_intersect & near, translation
+    near = ~(jnp.sqrt(dx ** 2 + dy ** 2) > (a_diag + b_diag) / 2 + a_speed * dt)
+    return ~separated & near, ~sweep_separated & near, translation
 
 
-def resolve(crashed, impact, has_impact, intersecting, will_intersect, translation):
-    """Apply the pair tests in `Road.step`'s order to the vehicles' crash and impact state.
+def resolve(crashed, intersecting, will_intersect, translation):
+    """The outcome of `Road.step`'s pair loop for the vehicles.
 
     Args:
-        crashed: (6,) bool; impact: (6, 2) m; has_impact: (6,) bool.
-        intersecting, will_intersect: (P,) bool; translation: (P, 2) m.
+        crashed: (6,) bool, after integration.
+        intersecting, will_intersect: (P,) bool; translation: (P, 2) m, from `pair_tests`.
 
     Returns:
-        (crashed, impact, has_impact).
+        (crashed (6,), impact (6, 2) m, has_impact (6,)): a vehicle's impact comes from the
+        last pair, in `PAIRS` order, that will intersect it.
     """
-    for p, (a, b) in enumerate(PAIRS):
-        will = will_intersect[p]
-        share = translation[p] if b == OBSTACLE else translation[p] / 2
-        impact = impact.at[a].set(jnp.where(will, share, impact[a]))
-        has_impact = has_impact.at[a].set(has_impact[a] | will)
-        crashed = crashed.at[a].set(crashed[a] | intersecting[p])
-        if b != OBSTACLE:
-            impact = impact.at[b].set(jnp.where(will, -translation[p] / 2, impact[b]))
-            has_impact = has_impact.at[b].set(has_impact[b] | will)
-            crashed = crashed.at[b].set(crashed[b] | intersecting[p])
-    return crashed, impact, has_impact
+    order = np.arange(len(PAIRS))
+    crashed = crashed | jnp.any(INVOLVES & intersecting, axis=-1)
+    last = jnp.max(jnp.where(INVOLVES & will_intersect, order, -1), axis=-1)  # (6,)
+    chosen = (order == last[:, None]) & (last[:, None] >= 0)  # (6, P)
+    impact = jnp.stack([jnp.sum(jnp.where(chosen, SHARE * translation[:, axis], 0.0), axis=1)
+                        for axis in (0, 1)], axis=-1)
+    return crashed, impact, last >= 0

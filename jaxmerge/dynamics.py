@@ -127,9 +127,8 @@ def substep(vehicles: VehicleState) -> VehicleState:
     all_speed = jnp.concatenate([speed, jnp.zeros((1,), speed.dtype)])
     intersecting, will_intersect, translation = collision.pair_tests(
         all_position, all_heading, all_speed, DT)
-    crashed, impact, has_impact = collision.resolve(
-        crashed, jnp.zeros_like(vehicles.impact), jnp.zeros_like(vehicles.has_impact),
-        intersecting, will_intersect, translation)
+    crashed, impact, has_impact = collision.resolve(crashed, intersecting, will_intersect,
+                                                    translation)
     return vehicles.replace(position=position, heading=heading, speed=speed, lane=lane,
                             crashed=crashed, impact=impact, has_impact=has_impact, timer=timer)
 

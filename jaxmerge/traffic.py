@@ -10,6 +10,7 @@ objects, L = 9 lanes, E = ego vehicles asked about, Q = query lanes per ego.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -39,67 +40,57 @@ OBSTACLE_LANE = sc.LANE_ID[("b", "c", 2)]  # the obstacle's `lane_index` (closes
 class Objects:
     """What the traffic models read of an object (or of a selection of objects).
 
-    Fields have shape S (+ (2,) for vectors), S = (O,) for the road's objects or any shape
-    for a selection: x (m); velocity, direction (m/s, unit); speed, target_speed (m/s);
-    lane_x0 (m), x0 of the object's current lane; is_vehicle (False for the obstacle, which
-    IDM treats as no ego at all, and which stands still).
+    Every field is a scalar per object, of shape S: S = (O,) for the road's objects, any shape
+    for a selection (no trailing vector axes: XLA's CPU backend fuses scalar fields into
+    vectorised loops, where (..., 2) vectors cost several times more). x (m); vx, vy (m/s),
+    `Vehicle.velocity` = speed (cos h, sin h); dir_x, dir_y, `direction`; speed, target_speed
+    (m/s); lane_x0 (m), x0 of the object's current lane; is_vehicle (False for the obstacle,
+    which IDM treats as no ego at all, and which stands still).
     """
 
     x: jnp.ndarray
-    velocity: jnp.ndarray
-    direction: jnp.ndarray
+    vx: jnp.ndarray
+    vy: jnp.ndarray
+    dir_x: jnp.ndarray
+    dir_y: jnp.ndarray
     speed: jnp.ndarray
     target_speed: jnp.ndarray
     lane_x0: jnp.ndarray
     is_vehicle: jnp.ndarray
+
+    _FLOAT_FIELDS = ("x", "vx", "vy", "dir_x", "dir_y", "speed", "target_speed", "lane_x0")
 
     def pick(self, one_hot) -> Objects:
         """Select with one-hot masks (..., O) -> fields (...); zeros where the mask is empty.
 
         A masked sum, exact for finite values (x + 0 = x), instead of a gather.
         """
-        def scalar(field):
-            return jnp.sum(jnp.where(one_hot, field, 0.0), axis=-1)
-
-        def vector(field):
-            return jnp.sum(jnp.where(one_hot[..., None], field, 0.0), axis=-2)
-
-        return Objects(x=scalar(self.x), velocity=vector(self.velocity),
-                       direction=vector(self.direction), speed=scalar(self.speed),
-                       target_speed=scalar(self.target_speed), lane_x0=scalar(self.lane_x0),
-                       is_vehicle=jnp.any(one_hot & self.is_vehicle, axis=-1))
+        fields = {name: jnp.sum(jnp.where(one_hot, getattr(self, name), 0.0), axis=-1)
+                  for name in self._FLOAT_FIELDS}
+        return Objects(**fields, is_vehicle=jnp.any(one_hot & self.is_vehicle, axis=-1))
 
     def slots(self, ids) -> Objects:
         """The objects at static slot ids (E,) -> fields (E,)."""
         ids = np.asarray(ids)
-        return Objects(x=self.x[ids], velocity=self.velocity[ids], direction=self.direction[ids],
-                       speed=self.speed[ids], target_speed=self.target_speed[ids],
-                       lane_x0=self.lane_x0[ids], is_vehicle=self.is_vehicle[ids])
+        return jax.tree.map(lambda field: field[ids], self)
 
     def expand(self, axis: int = -1) -> Objects:
-        """Insert a broadcast axis into every field (before the vector axis for vectors)."""
-        vector_axis = axis - 1 if axis < 0 else axis
-        return Objects(x=jnp.expand_dims(self.x, axis),
-                       velocity=jnp.expand_dims(self.velocity, vector_axis),
-                       direction=jnp.expand_dims(self.direction, vector_axis),
-                       speed=jnp.expand_dims(self.speed, axis),
-                       target_speed=jnp.expand_dims(self.target_speed, axis),
-                       lane_x0=jnp.expand_dims(self.lane_x0, axis),
-                       is_vehicle=jnp.expand_dims(self.is_vehicle, axis))
+        """Insert a broadcast axis into every field."""
+        return jax.tree.map(lambda field: jnp.expand_dims(field, axis), self)
 
 
 def make_objects(position, heading, speed, target_speed, lane) -> Objects:
     """The seven objects from the vehicles' (6,) fields and the static obstacle."""
     dtype = position.dtype
-    direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
+    cos, sin = jnp.cos(heading), jnp.sin(heading)
 
     def append(values, obstacle_value):
         return jnp.concatenate([values, jnp.asarray(obstacle_value, dtype)[None]], axis=0)
 
     return Objects(
         x=append(position[:, 0], sc.OBSTACLE_POSITION[0]),
-        velocity=append(speed[:, None] * direction, [0.0, 0.0]),
-        direction=append(direction, [1.0, 0.0]),
+        vx=append(speed * cos, 0.0), vy=append(speed * sin, 0.0),
+        dir_x=append(cos, 1.0), dir_y=append(sin, 0.0),
         speed=append(speed, 0.0),
         target_speed=append(target_speed, 0.0),
         lane_x0=append(jnp.asarray(road.LANE_X0, dtype)[lane], road.LANE_X0[OBSTACLE_LANE]),
@@ -158,8 +149,7 @@ def neighbours(objects: Objects, on_lanes, ego_ids, query_lane):
 def desired_gap(ego: Objects, front: Objects):
     """`IDMVehicle.desired_gap` (projected): d0 + v tau + v dv / (2 sqrt(a b)), m."""
     ab = -COMFORT_ACC_MAX * COMFORT_ACC_MIN
-    relative = ego.velocity - front.velocity
-    dv = relative[..., 0] * ego.direction[..., 0] + relative[..., 1] * ego.direction[..., 1]
+    dv = (ego.vx - front.vx) * ego.dir_x + (ego.vy - front.vy) * ego.dir_y
     return DISTANCE_WANTED + ego.speed * TIME_WANTED + ego.speed * dv / (2 * np.sqrt(ab))
 
 

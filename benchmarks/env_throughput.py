@@ -1,0 +1,208 @@
+"""Agent steps per second: the JAX env against highway-env and EnvPool's C++ `merge-v0`.
+
+One agent step = one policy step = 15 integration sub-steps of every vehicle. All simulators
+run in this one process, alternating, so their ratio holds on a noisy machine:
+
+- jaxmerge.IntentMerge, vmapped, with auto-reset and uniformly random actions drawn inside
+  the jitted loop, at each `--n-envs` (compile time reported apart, throughput timed with
+  `block_until_ready`, the median of `--repeats` timed runs);
+- the highway-env reference `IntentMergeEnv` (one env, random actions, resets included);
+- EnvPool's C++ port of `merge-v0` (`pip install envpool`, optional), at its best batch size.
+
+    python -m benchmarks.env_throughput                 # the full table -> benchmarks/RESULTS.md
+    python -m benchmarks.env_throughput --n-envs 64 --no-write   # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxmerge
+from jaxmerge.reference import IntentMergeEnv
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+RAW = Path(__file__).with_name("env_throughput.json")
+SECTION = "## Environment throughput"
+
+
+def machine() -> str:
+    """The CPU model and core count, as `lscpu` reports them."""
+    try:
+        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+        model = next(line.split(":", 1)[1].strip() for line in lscpu.splitlines()
+                     if line.startswith("Model name"))
+    except (OSError, subprocess.CalledProcessError, StopIteration):
+        model = platform.processor() or "unknown CPU"
+    return f"{model}, {jax.local_device_count()} JAX device(s), {len(jax.devices('cpu'))} CPU " \
+           f"device(s), os.cpu_count()={__import__('os').cpu_count()}"
+
+
+def make_jax_rollout(n_envs: int, steps: int):
+    """A jitted function running `steps` auto-resetting policy steps of `n_envs` envs."""
+    env = jaxmerge.IntentMerge()
+    params = env.default_params
+
+    def run(key):
+        reset_key, loop_key = jax.random.split(key)
+        _, state = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(reset_key, n_envs), params)
+
+        def body(carry, step_key):
+            state, total = carry
+            action_key, env_key = jax.random.split(step_key)
+            actions = jax.random.randint(action_key, (n_envs,), 0, env.num_actions)
+            _, state, reward, _, _, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(env_key, n_envs), state, actions, params)
+            return (state, total + jnp.sum(reward)), None
+
+        (state, total), _ = jax.lax.scan(body, (state, 0.0), jax.random.split(loop_key, steps))
+        return total
+
+    return jax.jit(run)
+
+
+def time_jax(n_envs: int, steps: int, repeats: int) -> dict:
+    """Compile time and median agent steps/s of the JAX env at one batch size."""
+    run = make_jax_rollout(n_envs, steps)
+    key = jax.random.key(0)
+    start = time.perf_counter()
+    compiled = run.lower(key).compile()
+    compile_s = time.perf_counter() - start
+    compiled(key).block_until_ready()  # warm-up
+    times = []
+    for repeat in range(repeats):
+        start = time.perf_counter()
+        compiled(jax.random.key(repeat + 1)).block_until_ready()
+        times.append(time.perf_counter() - start)
+    return {"n_envs": n_envs, "steps_per_env": steps, "compile_s": compile_s,
+            "seconds": times, "steps_per_s": n_envs * steps / statistics.median(times)}
+
+
+def time_reference(steps: int) -> dict:
+    """Agent steps/s of the highway-env reference, resets included."""
+    env = IntentMergeEnv()
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(int(rng.integers(5)))
+        if terminated or truncated:
+            env.reset()
+    seconds = time.perf_counter() - start
+    return {"steps": steps, "seconds": seconds, "steps_per_s": steps / seconds}
+
+
+def time_envpool(n_envs: int, steps: int, threads: int) -> dict | None:
+    """Agent steps/s of EnvPool's `merge-v0` (None when envpool is not installed)."""
+    try:
+        import envpool
+    except ImportError:
+        return None
+    env = envpool.make_gymnasium("merge-v0", num_envs=n_envs, num_threads=threads)
+    env.reset()
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 5, size=(steps, n_envs))
+    start = time.perf_counter()
+    for action in actions:
+        env.step(action)
+    seconds = time.perf_counter() - start
+    return {"n_envs": n_envs, "threads": threads, "steps": steps * n_envs, "seconds": seconds,
+            "steps_per_s": steps * n_envs / seconds}
+
+
+def write_results(result: dict) -> None:
+    """Replace this benchmark's section of RESULTS.md, keeping the others."""
+    lines = [SECTION, "",
+             f"Measured {result['date']} on {result['machine']}; JAX {jax.__version__}, "
+             f"{result['dtype']}. Command: `python -m benchmarks.env_throughput`. One agent "
+             "step = one policy step = 15 sub-steps of all six vehicles; random actions; "
+             "auto-reset included. Median of the timed runs; compile time apart. All "
+             "simulators ran in the same process, one after the other.", "",
+             "| simulator | n_envs | agent steps/s | compile (s) |", "|---|---|---|---|"]
+    for row in result["jax"]:
+        lines.append(f"| jaxmerge (JAX, vmap) | {row['n_envs']} | {row['steps_per_s']:,.0f} | "
+                     f"{row['compile_s']:.1f} |")
+    ref = result["reference"]
+    lines.append(f"| highway-env reference (`IntentMergeEnv`) | 1 | {ref['steps_per_s']:,.1f} | - |")
+    for row in result["envpool"]:
+        lines.append(f"| EnvPool C++ `merge-v0` ({row['threads']} threads) | {row['n_envs']} | "
+                     f"{row['steps_per_s']:,.0f} | - |")
+    if not result["envpool"]:
+        lines.append("| EnvPool C++ `merge-v0` | - | not installed | - |")
+    lines += ["", "Ratios at n_envs = 4096 (same run):", ""]
+    for name, value in result["ratios"].items():
+        lines.append(f"- {name}: {value:,.1f}x")
+    lines.append("")
+    if result.get("notes"):
+        lines += [result["notes"], ""]
+    body = "\n".join(lines)
+    text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
+    if SECTION in text:
+        head, rest = text.split(SECTION, 1)
+        tail = rest.split("\n## ", 1)
+        text = head + body + ("\n## " + tail[1] if len(tail) > 1 else "")
+    else:
+        text = text.rstrip() + "\n\n" + body
+    RESULTS.write_text(text)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 64, 1024, 4096, 16384])
+    parser.add_argument("--agent-steps", type=int, default=40_000,
+                        help="agent steps per timed JAX run (divided among the envs, >= 4 each)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--reference-steps", type=int, default=300)
+    parser.add_argument("--envpool-n-envs", type=int, nargs="+", default=[256, 4096])
+    parser.add_argument("--envpool-threads", type=int, default=2)
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    if min(args.n_envs) < 1:
+        parser.error("--n-envs must be >= 1")
+
+    dtype = str(jnp.asarray(0.0).dtype)
+    result = {"date": datetime.date.today().isoformat(), "machine": machine(), "dtype": dtype,
+              "jax": [], "envpool": []}
+    result["reference"] = time_reference(args.reference_steps)
+    print(f"highway-env reference: {result['reference']['steps_per_s']:.1f} steps/s", flush=True)
+    for n_envs in args.envpool_n_envs:
+        row = time_envpool(n_envs, max(4, 20_000 // n_envs), args.envpool_threads)
+        if row:
+            result["envpool"].append(row)
+            print(f"EnvPool n_envs={n_envs}: {row['steps_per_s']:,.0f} steps/s", flush=True)
+    for n_envs in args.n_envs:
+        steps = max(4, args.agent_steps // n_envs)
+        row = time_jax(n_envs, steps, args.repeats)
+        result["jax"].append(row)
+        print(f"jaxmerge n_envs={n_envs}: {row['steps_per_s']:,.0f} steps/s "
+              f"(compile {row['compile_s']:.1f} s)", flush=True)
+
+    at_4096 = next((row for row in result["jax"] if row["n_envs"] == 4096), None)
+    result["ratios"] = {}
+    if at_4096:
+        result["ratios"]["jaxmerge / highway-env"] = (at_4096["steps_per_s"]
+                                                      / result["reference"]["steps_per_s"])
+        if result["envpool"]:
+            best = max(row["steps_per_s"] for row in result["envpool"])
+            result["ratios"]["jaxmerge / best EnvPool"] = at_4096["steps_per_s"] / best
+    for name, value in result["ratios"].items():
+        print(f"{name}: {value:,.1f}x")
+    if not args.no_write:
+        RAW.write_text(json.dumps(result, indent=2))
+        write_results(result)
+        print(f"wrote {RESULTS} and {RAW}")
+
+
+if __name__ == "__main__":
+    main()
