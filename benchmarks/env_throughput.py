@@ -134,7 +134,8 @@ def write_results(result: dict) -> None:
         lines.append(f"| jaxmerge (JAX, vmap) | {row['n_envs']} | {row['steps_per_s']:,.0f} | "
                      f"{row['compile_s']:.1f} |")
     ref = result["reference"]
-    lines.append(f"| highway-env reference (`IntentMergeEnv`) | 1 | {ref['steps_per_s']:,.1f} | - |")
+    lines.append(f"| highway-env reference (`IntentMergeEnv`) | 1 | "
+                 f"{ref['steps_per_s']:,.1f} | - |")
     for row in result["envpool"]:
         lines.append(f"| EnvPool C++ `merge-v0` ({row['threads']} threads) | {row['n_envs']} | "
                      f"{row['steps_per_s']:,.0f} | - |")

@@ -27,7 +27,7 @@ HALF_LENGTH = 5.0 / 2  # m, `Vehicle.LENGTH / 2`
 
 
 def select_lane(per_lane, lane):
-    """Pick per-lane values (..., 9) at lane ids (...) by a one-hot mask (exact for finite values)."""
+    """Pick per-lane values (..., 9) at lane ids (...) with a one-hot mask (exact if finite)."""
     one_hot = lane[..., None] == jnp.arange(road.NUM_LANES)
     return jnp.sum(jnp.where(one_hot, per_lane, 0.0), axis=-1)
 

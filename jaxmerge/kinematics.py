@@ -1,4 +1,4 @@
-"""highway-env's vehicle kinematics: `Vehicle.step` and `Vehicle.clip_actions` (vehicle/kinematics.py).
+"""highway-env's kinematics: `Vehicle.step`, `Vehicle.clip_actions` (vehicle/kinematics.py).
 
 A kinematic bicycle with the slip angle beta = arctan(tan(steering) / 2), integrated with
 explicit Euler at the simulation step dt. A crashed vehicle's controls are overridden (no

@@ -71,7 +71,7 @@ def _next_lane_table() -> np.ndarray:
 
 
 def _side_lanes_table() -> np.ndarray:
-    """`RoadNetwork.side_lanes`: (9, 2) ids of the lanes left (id - 1) and right (id + 1), -1 if none."""
+    """`RoadNetwork.side_lanes`: (9, 2) lanes left (id - 1) and right (id + 1), -1 if none."""
     graph = _graph()
     table = -np.ones((NUM_LANES, 2), dtype=np.int32)
     for lane, (frm, to, lane_id) in enumerate(sc.LANE_INDICES):
@@ -84,7 +84,7 @@ def _side_lanes_table() -> np.ndarray:
 
 
 def _clipped_side_table(step: int) -> np.ndarray:
-    """The lane a LANE_LEFT (step -1) / LANE_RIGHT (+1) meta-action aims at: id clipped to the road."""
+    """The lane LANE_LEFT (step -1) / LANE_RIGHT (+1) aims at: the id clipped to the road."""
     graph = _graph()
     table = np.arange(NUM_LANES)
     for lane, (frm, to, lane_id) in enumerate(sc.LANE_INDICES):

@@ -1,4 +1,4 @@
-"""highway-env's human drivers: IDM, MOBIL and the neighbour search (vehicle/behavior.py, road/road.py).
+"""highway-env's human drivers: IDM, MOBIL, neighbour search (vehicle/behavior.py, road/road.py).
 
 The road's objects are the six vehicles plus the obstacle (slot 6), as `Road.vehicles +
 Road.objects`. Everything is dense over objects: a neighbour is a one-hot mask over the seven
