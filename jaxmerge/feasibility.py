@@ -122,7 +122,8 @@ def case_weights(cases: Sequence[Case] = sc.CASES) -> np.ndarray:
     return weights / weights.sum()
 
 
-def _new_env() -> IntentMergeEnv:
+def new_env() -> IntentMergeEnv:
+    """A reference env to reuse across runs (each run resets it with its own scenario)."""
     return IntentMergeEnv(scenario=sc.Scenario.nominal("IDLE"))
 
 
@@ -136,7 +137,7 @@ def sender_crashes(scenario: sc.Scenario, env: IntentMergeEnv | None = None,
     The run is not cut at AV 1's termination (its crash into the obstacle at x = 310 m): see the
     module docstring. A crashed vehicle keeps `crashed` set, so the flag at the end tells.
     """
-    env = env or _new_env()
+    env = env or new_env()
     env.reset(options={"scenario": scenario})
     for _ in range(horizon):
         env.step(HOLD_ACTION)
@@ -166,7 +167,7 @@ def sender_safety(placement: Placement, starts: int, seed: int = 0,
     Case k's starts are drawn from `np.random.default_rng([seed, k])`, k its index in
     `scenario.CASES`, so a case's starts do not depend on which other cases are run.
     """
-    env = _new_env()
+    env = new_env()
     results = []
     for case in cases:
         rng = np.random.default_rng([seed, sc.CASES.index(case)])
@@ -243,7 +244,7 @@ def plan_scores(scenario: sc.Scenario, plans: Sequence[Sequence[int]],
 
     Simulates the trie of plan prefixes depth-first, deep-copying the env where plans branch.
     """
-    env = env or _new_env()
+    env = env or new_env()
     env.reset(options={"scenario": scenario})
     outcomes: list[Outcome | None] = [None] * len(plans)
 
@@ -286,7 +287,7 @@ def plan_scores(scenario: sc.Scenario, plans: Sequence[Sequence[int]],
 def rollout(scenario: sc.Scenario, plan: Sequence[int],
             env: IntentMergeEnv | None = None) -> Outcome:
     """One plan's `Outcome`, by running the episode plainly (the check on `plan_scores`)."""
-    env = env or _new_env()
+    env = env or new_env()
     env.reset(options={"scenario": scenario})
     score, merge = 0.0, (-1, math.nan)
     for action in plan:
@@ -359,8 +360,46 @@ def intent_value(scores: np.ndarray, cases: Sequence[Case] = sc.CASES) -> Intent
                        best=np.argmax(scores, axis=1), common=int(np.argmax(weights @ scores)))
 
 
+def min_cross_intent_regret(value: IntentValue) -> float:
+    """The smallest loss (reward) from running one case's best plan in a case of another intent.
+
+    Positive means no plan is best for cases of two different intents: the best plan differs
+    between intents.
+    """
+    intents = np.array([intent for intent, _ in value.cases])
+    other = intents[:, None] != intents[None, :]
+    return float(value.regret()[other].min())
+
+
+def intent_pair_regrets(value: IntentValue) -> dict[tuple[str, str], float]:
+    """For each pair of intents, the smallest loss from running a best plan of a case of one in
+    a case of the other (both ways); positive means their best plans differ."""
+    intents = [intent for intent, _ in value.cases]
+    names = list(dict.fromkeys(intents))
+    regret = value.regret()
+    pairs = {}
+    for a, first in enumerate(names):
+        for second in names[a + 1:]:
+            rows = [i for i, intent in enumerate(intents) if intent == first]
+            cols = [j for j, intent in enumerate(intents) if intent == second]
+            pairs[(first, second)] = float(min(regret[np.ix_(rows, cols)].min(),
+                                               regret[np.ix_(cols, rows)].min()))
+    return pairs
+
+
+# SCENARIO.md, constraint 2 (after the paper's Figure 2): AV 1's best merge is ahead of AV 2
+# (+1) when AV 2 slows down or leaves the lane, behind it (-1) when it speeds up or stays.
+MERGE_SIDE = {"IDLE": -1, "LANE_LEFT": +1, "FASTER": -1, "SLOWER": +1}
+
+
+def merge_sides_ok(cases: Sequence[Case], leads: Sequence[float]) -> bool:
+    """Whether each lead (AV 1's x - AV 2's x at the merge, m) has its intent's `MERGE_SIDE`."""
+    return all(np.sign(lead) == MERGE_SIDE[intent]
+               for (intent, _), lead in zip(cases, leads, strict=True))
+
+
 def score_table(placement: Placement, plans: Sequence[Sequence[int]],
                 cases: Iterable[Case] = sc.CASES) -> list[list[Outcome]]:
     """Each case's plan outcomes from the nominal start of `placement`: [case][plan]."""
-    env = _new_env()
+    env = new_env()
     return [plan_scores(placement.nominal(*case), plans, env) for case in cases]

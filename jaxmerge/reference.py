@@ -30,6 +30,9 @@ from jaxmerge.observation import observe
 from jaxmerge.reward import reward_terms
 
 SENDER_SLOT = 1
+# The merge's figures in `step`'s info: gaps (m) to AV 1's front and rear neighbours, their
+# speeds and AV 1's (m/s), at the merge step; None at other steps or without that neighbour.
+MERGE_INFO_KEYS = ("front_gap", "rear_gap", "front_speed", "rear_speed", "speed_at_merge")
 
 
 class IntentObservation(ObservationType):
@@ -163,8 +166,12 @@ class IntentMergeEnv(MergeEnv):
         return sc.ACTION_ID["IDLE"]
 
     def step(self, action):
-        if not self.action_space.contains(np.int64(action) if np.ndim(action) == 0 else action):
-            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        # `Discrete.contains` takes Python ints, numpy integer scalars and 0-d integer arrays;
+        # a bool passes it as 0 / 1, so it is refused here explicitly (as are floats, strings).
+        if isinstance(action, bool | np.bool_) or not self.action_space.contains(action):
+            names = ", ".join(f"{i} {name}" for i, name in enumerate(sc.ACTIONS))
+            raise ValueError(f"action {action!r} is not a meta-action: give an integer in "
+                             f"0..{len(sc.ACTIONS) - 1} ({names})")
         sender_action = self.sender_action()
         if sender_action != sc.ACTION_ID["IDLE"]:
             # Applied before AV 1's action, on the first sub-step, as `action_type.act` is for
@@ -186,8 +193,9 @@ class IntentMergeEnv(MergeEnv):
         av1 = self.vehicle
         lane_id = sc.LANE_ID[av1.lane_index]
         merged_now = (not self.merged) and lane_id in sc.HIGHWAY_LANE_IDS
-        merge_info = {"front_gap": math.nan, "rear_gap": math.nan, "front_speed": math.nan,
-                      "rear_speed": math.nan, "speed_at_merge": math.nan}
+        # None where there is no value (not the merge step, or no such neighbour): NaN would
+        # make two equal infos compare unequal (nan != nan), which `check_env` rejects.
+        merge_info: dict[str, float | None] = dict.fromkeys(MERGE_INFO_KEYS)
         has_front = has_rear = False
         if merged_now:
             self.merged = True
@@ -202,11 +210,13 @@ class IntentMergeEnv(MergeEnv):
                 has_rear = True
                 merge_info["rear_gap"] = float(-av1.lane_distance_to(rear))
                 merge_info["rear_speed"] = float(rear.speed)
+        # `reward_terms` ignores the value of an absent neighbour's gap: any number does.
+        given = {name: math.nan if value is None else value for name, value in merge_info.items()}
         terms = reward_terms(
             np, speed=float(av1.speed), on_right_lane=lane_id in sc.RIGHT_HIGHWAY_LANE_IDS,
             crashed=bool(av1.crashed), merged_now=merged_now, merge_step=self.policy_steps,
-            has_front=has_front, front_gap=merge_info["front_gap"], has_rear=has_rear,
-            rear_gap=merge_info["rear_gap"], rear_speed=merge_info["rear_speed"])
+            has_front=has_front, front_gap=given["front_gap"], has_rear=has_rear,
+            rear_gap=given["rear_gap"], rear_speed=given["rear_speed"])
         return {name: float(value) for name, value in terms.items()}, merge_info
 
     def _is_terminated(self) -> bool:

@@ -59,7 +59,7 @@ LANE_ID = {index: i for i, index in enumerate(LANE_INDICES)}
 
 @dataclasses.dataclass(frozen=True)
 class Lane:
-    """One lane of the road: a straight axis from (x0, y0) of `length` along +x, maybe sinusoidal."""
+    """One lane: a straight axis from (x0, y0) of `length` along +x, maybe with a sine offset."""
 
     index: tuple[str, str, int]
     x0: float  # m
@@ -134,14 +134,21 @@ AV2_TARGET_SPEEDS = (20.0, 25.0, 30.0, 35.0, 40.0)  # m/s (decision: FASTER from
 # Nominal starts (lane id, longitudinal position s on that lane in m, speed in m/s). A human's
 # nominal s is at least HUMAN_S_JITTER from its lane's ends, so that jitter keeps it on the lane.
 # AV 1 and AV 2 are fixed by the paper except AV 1's place on the ramp; the humans' placement is
-# the project's decision, found by `scripts/search_placements.py` under SCENARIO.md's constraints.
-AV1_START = (LANE_ID[("j", "k", 0)], 70.0, 20.0)
+# the project's decision, found by `scripts/search_placements.py` under SCENARIO.md's constraints
+# (a coarse greedy search from the provisional placement: AV 1 at 70 m, human 3 at 120 m):
+# - AV 1 at s = 45 m (grid 35-55 m): with it AV 1 at full speed reaches the merge zone level
+#   with AV 2, so its best merge is behind AV 2 under IDLE / FASTER and ahead under SLOWER /
+#   LANE_LEFT (at 50 m it already fits ahead of an IDLE AV 2; at 70 m, ahead under every intent).
+# - human 3 (lane 1, ahead of AV 2) moved 120 -> 145 m: from 120 m, AV 2 at 35 m/s after FASTER
+#   rear-ends it near step 19 when it starts 5 m nearer and 1 m/s slower.
+# The figures: README "The scenario" (`scripts/feasibility.py`, checked by tests/test_feasibility).
+AV1_START = (LANE_ID[("j", "k", 0)], 45.0, 20.0)
 AV2_START = (LANE_ID[("a", "b", 1)], 30.0, 30.0)
 HUMAN_STARTS = (
-    (LANE_ID[("a", "b", 0)], 70.0, 30.0),
-    (LANE_ID[("a", "b", 0)], 5.0, 29.0),
-    (LANE_ID[("a", "b", 1)], 120.0, 30.0),
-    (LANE_ID[("a", "b", 1)], 5.0, 28.0),
+    (LANE_ID[("a", "b", 0)], 70.0, 30.0),  # lane 0, 40 m ahead of AV 2
+    (LANE_ID[("a", "b", 0)], 5.0, 29.0),  # lane 0, 25 m behind AV 2
+    (LANE_ID[("a", "b", 1)], 145.0, 30.0),  # lane 1, 115 m ahead of AV 2
+    (LANE_ID[("a", "b", 1)], 5.0, 28.0),  # lane 1, 25 m behind AV 2
 )
 HUMAN_S_JITTER = 5.0  # m, uniform +- around the nominal s (as MergeEnv)
 HUMAN_SPEED_JITTER = 1.0  # m/s, uniform +- around the nominal speed (as MergeEnv)
@@ -229,6 +236,11 @@ class Scenario:
             if len(value) != NUM_VEHICLES:
                 raise ValueError(f"{name} needs {NUM_VEHICLES} entries, got {len(value)}")
             object.__setattr__(self, name, value)
+        for slot, lane in enumerate(self.lanes):
+            # int() alone would turn a lane id of 1.5 into 1 without a word.
+            if isinstance(lane, bool) or not isinstance(lane, int | np.integer | float) or (
+                    int(lane) != lane):
+                raise ValueError(f"vehicle {slot}: lane id {lane!r} is not an integer")
         object.__setattr__(self, "lanes", tuple(int(lane) for lane in self.lanes))
         object.__setattr__(self, "longitudinal", tuple(float(s) for s in self.longitudinal))
         object.__setattr__(self, "speeds", tuple(float(v) for v in self.speeds))

@@ -1,0 +1,206 @@
+"""The DQN's configuration: one typed, frozen, hashable dataclass, and its presets.
+
+Every count is in Stable-Baselines3's units, so that the `paper` preset reads exactly as the
+paper's `DQN(...)` call: `total_steps`, `buffer_size`, `learning_starts` and
+`target_update_interval` count environment transitions (summed over the parallel envs, SB3's
+`num_timesteps`), `train_freq` counts iterations (one iteration steps every env once, SB3's
+"vectorised step"), `gradient_steps` counts updates per training call.
+
+The derived properties (`num_iterations`, `buffer_rows`, ...) translate these to iterations of
+the scanned loop with SB3's arithmetic (`OffPolicyAlgorithm.learn`, `DQN._on_step`,
+`ReplayBuffer.__init__`); `train.trainer` uses only those.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+PRESETS = ("paper", "fast")
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """Hyperparameters of one DQN run (SB3 `DQN` semantics, MLP policy).
+
+    Attributes:
+        hidden_sizes: widths of the MLP's hidden layers (ReLU), as SB3's `net_arch`.
+        learning_rate: Adam's step size (constant).
+        buffer_size: replay capacity in transitions (SB3 keeps `buffer_size // n_envs` rows of
+            `n_envs` transitions each).
+        learning_starts: transitions collected with uniformly random actions before the first
+            update; updates start once more than this many have been collected.
+        batch_size: transitions per gradient step, drawn uniformly with replacement.
+        gamma: discount factor.
+        train_freq: iterations between training calls.
+        gradient_steps: gradient steps per training call, each on a fresh batch.
+        target_update_interval: transitions between hard copies of the online parameters to the
+            target network (SB3: every `max(target_update_interval // n_envs, 1)` iterations).
+        total_steps: transitions collected in the whole run (SB3's `total_timesteps`).
+        n_envs: environments stepped in parallel (one iteration collects `n_envs` transitions).
+        exploration_fraction: share of `total_steps` over which epsilon decays linearly.
+        exploration_initial_eps: epsilon at the start.
+        exploration_final_eps: epsilon after the decay.
+        max_grad_norm: global gradient-norm clip (SB3 `clip_grad_norm_`).
+        huber_delta: the Huber loss's threshold (SB3 `F.smooth_l1_loss`, beta = 1).
+        adam_eps: Adam's epsilon (torch's default; SB3's DQN policy keeps it).
+        preset: the preset this config was made from (informative; "custom" otherwise).
+    """
+
+    hidden_sizes: tuple[int, ...] = (512, 512)
+    learning_rate: float = 5e-4
+    buffer_size: int = 15_000
+    learning_starts: int = 1_000
+    batch_size: int = 32
+    gamma: float = 0.95
+    train_freq: int = 1
+    gradient_steps: int = 1
+    target_update_interval: int = 50
+    total_steps: int = 40_000
+    n_envs: int = 1
+    exploration_fraction: float = 0.1
+    exploration_initial_eps: float = 1.0
+    exploration_final_eps: float = 0.05
+    max_grad_norm: float = 10.0
+    huber_delta: float = 1.0
+    adam_eps: float = 1e-8
+    preset: str = "custom"
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        positive = ("buffer_size", "batch_size", "train_freq", "gradient_steps",
+                    "target_update_interval", "total_steps", "n_envs")
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be an int >= 0, got {self.learning_starts!r}")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(f"hidden_sizes must be non-empty and positive, got "
+                             f"{self.hidden_sizes}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+        if not 0.0 < self.exploration_fraction <= 1.0:
+            raise ValueError(f"exploration_fraction must lie in (0, 1], got "
+                             f"{self.exploration_fraction}")
+        for name in ("exploration_initial_eps", "exploration_final_eps"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+        for name in ("learning_rate", "max_grad_norm", "huber_delta", "adam_eps"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.learning_starts >= self.total_steps:
+            raise ValueError(f"learning_starts ({self.learning_starts}) must be below "
+                             f"total_steps ({self.total_steps}): no update would ever run")
+
+    # ---------------------------------------------------------------- derived, in iterations
+    @property
+    def num_iterations(self) -> int:
+        """Iterations of the loop: SB3 steps until `num_timesteps >= total_timesteps`."""
+        return math.ceil(self.total_steps / self.n_envs)
+
+    @property
+    def buffer_rows(self) -> int:
+        """Rows of `n_envs` transitions in the replay buffer (SB3 `ReplayBuffer.__init__`)."""
+        return max(self.buffer_size // self.n_envs, 1)
+
+    @property
+    def target_every(self) -> int:
+        """Iterations between target copies (SB3 `DQN._on_step`)."""
+        return max(self.target_update_interval // self.n_envs, 1)
+
+    @property
+    def num_updates(self) -> int:
+        """Gradient steps in the whole run (see `train.trainer` for when they happen)."""
+        first = self.learning_starts // self.n_envs  # first iteration t with (t+1)*n_envs > ls
+        return sum(self.gradient_steps for t in range(first, self.num_iterations)
+                   if (t + 1) % self.train_freq == 0)
+
+    # ---------------------------------------------------------------- (de)serialisation
+    def replace(self, **changes: Any) -> DQNConfig:
+        """A copy with some fields changed (marked "custom" unless `preset` is given)."""
+        changes.setdefault("preset", "custom")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of every field."""
+        out = dataclasses.asdict(self)
+        out["hidden_sizes"] = list(self.hidden_sizes)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
+        """The inverse of `to_dict`; unknown or missing fields are an error."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        missing = sorted(names - set(data))
+        if unknown or missing:
+            raise ValueError(f"not a DQNConfig: unknown fields {unknown}, missing {missing}")
+        data = dict(data)
+        data["hidden_sizes"] = tuple(data["hidden_sizes"])
+        return cls(**data)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    def diff(self, other: DQNConfig) -> dict[str, tuple[Any, Any]]:
+        """Fields (other than `preset`) whose values differ: name -> (self's, other's)."""
+        return {f.name: (getattr(self, f.name), getattr(other, f.name))
+                for f in dataclasses.fields(self)
+                if f.name != "preset" and getattr(self, f.name) != getattr(other, f.name)}
+
+
+# ------------------------------------------------------------------------------ presets
+def paper() -> DQNConfig:
+    """The paper's hyperparameters ("RL Algorithm Details"), SB3 defaults elsewhere."""
+    return DQNConfig(preset="paper")
+
+
+# The fast preset is written per iteration, so that `--n-envs` changes how much data each
+# iteration collects but not the number, size or timing of the updates. How these numbers were
+# chosen is in train/README.md ("Tuning the fast preset").
+FAST_ITERATIONS = 400  # iterations of the loop
+FAST_WARMUP_ITERATIONS = 10  # iterations of uniformly random actions before the first update
+FAST_BUFFER_ROWS = 100  # iterations of data held in the replay buffer
+FAST_TARGET_EVERY = 4  # iterations between target copies
+FAST_BATCH_SIZE = 256
+FAST_GRADIENT_STEPS = 2  # per iteration
+FAST_LEARNING_RATE = 5e-4
+FAST_EXPLORATION_FRACTION = 0.25
+FAST_N_ENVS = 64
+
+
+def fast(n_envs: int = FAST_N_ENVS) -> DQNConfig:
+    """Many envs, few large-batch updates: the default when more than one env runs.
+
+    Args:
+        n_envs: parallel envs; the budget is `FAST_ITERATIONS * n_envs` transitions.
+    """
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    return DQNConfig(
+        learning_rate=FAST_LEARNING_RATE,
+        buffer_size=FAST_BUFFER_ROWS * n_envs,
+        learning_starts=FAST_WARMUP_ITERATIONS * n_envs,
+        batch_size=FAST_BATCH_SIZE,
+        train_freq=1,
+        gradient_steps=FAST_GRADIENT_STEPS,
+        target_update_interval=FAST_TARGET_EVERY * n_envs,
+        total_steps=FAST_ITERATIONS * n_envs,
+        n_envs=n_envs,
+        exploration_fraction=FAST_EXPLORATION_FRACTION,
+        preset="fast",
+    )
+
+
+def preset(name: str, n_envs: int | None = None) -> DQNConfig:
+    """A preset by name. `paper` with `n_envs` > 1 keeps the paper's numbers in SB3's units."""
+    if name == "paper":
+        config = paper()
+        return config if n_envs is None else dataclasses.replace(config, n_envs=n_envs)
+    if name == "fast":
+        return fast(FAST_N_ENVS if n_envs is None else n_envs)
+    raise ValueError(f"unknown preset {name!r}; choose one of {PRESETS}")

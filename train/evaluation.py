@@ -1,0 +1,308 @@
+"""Evaluation of greedy policies on the 10 intent cases (`jaxmerge.scenario.CASES`).
+
+Three evaluations of the same policies (every run: a seed in a scenario):
+
+(a) `nominal`: each case's nominal start (no jitter), one deterministic episode per run, in the
+    JAX env: the paper's Table 1 figures. Per scenario and case: cumulative reward as mean +-
+    standard error over seeds, crash rate as the share of seeds whose policy crashes.
+(b) `jittered`: `num_starts` jittered starts per case (`env.reset_case`), the same starts for
+    every run (common random numbers); per run and case the mean reward and the share of
+    episodes that crash; summarised over seeds.
+(c) `reference`: the nominal episodes again in the highway-env reference simulator
+    (`jaxmerge.reference.IntentMergeEnv`), the real simulator, with the greedy policy applied
+    to its observations (the same observation function in both), and per case the difference
+    between the two simulators' rewards.
+
+The greedy policy is argmax_a Q(obs, a) (SB3's `predict(deterministic=True)`). An episode lasts
+until it terminates or is truncated (`MAX_EPISODE_STEPS` policy steps at most).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmerge import scenario as sc
+from train.networks import numpy_q_values
+
+CASE_LABELS = tuple(name if trigger is None else f"{name}@{trigger:g}"
+                    for name, trigger in sc.CASES)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Attributes:
+        num_starts: jittered starts per case and run in (b).
+        reference: run (c) on highway-env.
+        seed: seed of the jittered starts and the env step keys (apart from training's).
+        max_steps: policy steps per episode at most (the env truncates there).
+    """
+
+    num_starts: int = 100
+    reference: bool = True
+    seed: int = 20230
+    max_steps: int = sc.MAX_EPISODE_STEPS
+
+
+def greedy_episode(env, apply_fn: Callable, params, obs, state, env_params, key,
+                   max_steps: int) -> dict[str, jax.Array]:
+    """One greedy episode from (obs, state) in the JAX env (unbatched; vmap it).
+
+    Returns:
+        {"return": () float, "length": () int32, "crashed": () bool, "merged": () bool,
+         "actions": (max_steps,) int32, -1 after the episode's end}.
+    """
+
+    def body(carry, step_key):
+        obs, state, alive, ret, length, crashed, merged = carry
+        action = jnp.argmax(apply_fn(params, obs), axis=-1).astype(jnp.int32)
+        next_obs, next_state, reward, terminated, truncated, info = env.step(
+            step_key, state, action, env_params)
+        done = terminated | truncated
+        ret = ret + jnp.where(alive, reward, 0.0)
+        length = length + alive.astype(jnp.int32)
+        crashed = crashed | (alive & info["crashed"])
+        merged = merged | (alive & done & info["episode_merged"])
+        recorded = jnp.where(alive, action, -1)
+        return (next_obs, next_state, alive & ~done, ret, length, crashed, merged), recorded
+
+    init = (obs, state, jnp.asarray(True), jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32),
+            jnp.asarray(False), jnp.asarray(False))
+    (_, _, _, ret, length, crashed, merged), actions = jax.lax.scan(
+        body, init, jax.random.split(key, max_steps))
+    return {"return": ret, "length": length, "crashed": crashed, "merged": merged,
+            "actions": actions}
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def nominal_starts(env, sharing: bool):
+    """(obs (10, obs_dim), states (10, ...)): the nominal start of every case."""
+    starts = [env.reset_to(sc.Scenario.nominal(intent, trigger, sharing))
+              for intent, trigger in sc.CASES]
+    return _stack([o for o, _ in starts]), _stack([s for _, s in starts])
+
+
+class Evaluator:
+    """(a) and (b) of R runs in one compiled call.
+
+    Args:
+        env: the JAX env (`jaxmerge.IntentMerge()`).
+        apply_fn: `(params, obs (..., obs_dim)) -> (..., num_actions)`.
+        config: the evaluation's settings.
+    """
+
+    def __init__(self, env, apply_fn: Callable, config: EvalConfig = EvalConfig()):
+        self.env, self.apply_fn, self.config = env, apply_fn, config
+        nominal_key, jitter_key = jax.random.split(jax.random.key(config.seed))
+        num_cases, n = len(sc.CASES), config.num_starts
+        self._cases = jnp.repeat(jnp.arange(num_cases, dtype=jnp.int32), n)
+        reset_key, step_key = jax.random.split(jitter_key)
+        self._reset_keys = jax.random.split(reset_key, num_cases * n)
+        self._step_keys = jax.random.split(step_key, num_cases * n)
+        nominal_reset_key, nominal_step_key = jax.random.split(nominal_key)
+        self._nominal_reset_keys = jax.random.split(nominal_reset_key, num_cases)
+        self._nominal_step_keys = jax.random.split(nominal_step_key, num_cases)
+
+        episode = lambda p, o, s, ep, k: greedy_episode(  # noqa: E731
+            env, apply_fn, p, o, s, ep, k, config.max_steps)
+        over_episodes = jax.vmap(episode, in_axes=(None, 0, 0, None, 0))
+
+        def one_run(params, env_params):
+            # The nominal start of each case: `reset_case` without jitter, which is
+            # `reset_to(Scenario.nominal(...))` compiled (tests/test_train_intent_merge.py).
+            nominal_params = env_params.replace(jitter=jnp.zeros_like(env_params.jitter))
+            obs, states = jax.vmap(env.reset_case, in_axes=(0, 0, None))(
+                self._nominal_reset_keys, jnp.arange(num_cases, dtype=jnp.int32),
+                nominal_params)
+            nominal = over_episodes(params, obs, states, nominal_params,
+                                    self._nominal_step_keys)
+            if n == 0:
+                return nominal, None
+            jittered_params = env_params.replace(jitter=jnp.ones_like(env_params.jitter))
+            obs, states = jax.vmap(env.reset_case, in_axes=(0, 0, None))(
+                self._reset_keys, self._cases, jittered_params)
+            return nominal, over_episodes(params, obs, states, jittered_params,
+                                          self._step_keys)
+
+        self._run = jax.jit(jax.vmap(one_run))
+
+    def __call__(self, params, env_params):
+        """(a) and (b) on R runs: params and env_params with leaves (R, ...).
+
+        Returns:
+            nominal: {"return", "length", "crashed", "merged": (R, 10),
+                "actions": (R, 10, max_steps)} from each case's nominal start;
+            jittered: {"return", "length", "crashed", "merged": (R, 10, num_starts)} from
+                `env.reset_case` with jitter, the same starts for every run; None if
+                `num_starts` is 0.
+        """
+        nominal, jittered = self._run(params, env_params)
+        nominal = {k: np.asarray(v) for k, v in nominal.items()}
+        if jittered is not None:
+            num_cases, n = len(sc.CASES), self.config.num_starts
+            jittered = {k: np.asarray(v).reshape(v.shape[0], num_cases, n)
+                        for k, v in jittered.items() if k != "actions"}
+        return nominal, jittered
+
+
+def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_EPISODE_STEPS,
+                       progress: Callable[[str], None] | None = None) -> dict[str, np.ndarray]:
+    """(c) the nominal episodes in highway-env, greedy on its observations.
+
+    The Q-network is evaluated in numpy (`train.networks.numpy_q_values`), on the host beside
+    the simulator.
+
+    Args:
+        params: `QNetwork` parameters, leaves (R, ...).
+        sharing: (R,) each run's scenario.
+
+    Returns {"return", "length", "crashed", "merged": (R, 10), "actions": (R, 10, max_steps)}.
+    """
+    from jaxmerge.reference import IntentMergeEnv
+
+    params = jax.device_get(params)
+    num_runs = len(sharing)
+    out = {"return": np.zeros((num_runs, len(sc.CASES)), np.float64),
+           "length": np.zeros((num_runs, len(sc.CASES)), np.int32),
+           "crashed": np.zeros((num_runs, len(sc.CASES)), bool),
+           "merged": np.zeros((num_runs, len(sc.CASES)), bool),
+           "actions": np.full((num_runs, len(sc.CASES), max_steps), -1, np.int32)}
+    env = IntentMergeEnv()
+    for r in range(num_runs):
+        run_params = jax.tree.map(lambda x, r=r: np.asarray(x[r]), params)
+        for c, (intent, trigger) in enumerate(sc.CASES):
+            scenario = sc.Scenario.nominal(intent, trigger, bool(sharing[r]))
+            obs, _ = env.reset(options={"scenario": scenario})
+            for t in range(max_steps):
+                action = int(np.argmax(numpy_q_values(run_params, obs)))
+                obs, reward, terminated, truncated, info = env.step(action)
+                out["return"][r, c] += reward
+                out["length"][r, c] += 1
+                out["actions"][r, c, t] = action
+                out["crashed"][r, c] |= bool(info["crashed"])
+                if terminated or truncated:
+                    out["merged"][r, c] = bool(info["merged"])
+                    break
+        if progress is not None:
+            progress(f"reference sim: run {r + 1}/{num_runs} done")
+    env.close()
+    return out
+
+
+# ------------------------------------------------------------------------------ summaries
+def mean_se(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard error (sample std / sqrt(n); 0 for n = 1) along `axis`."""
+    values = np.asarray(values, np.float64)
+    n = values.shape[axis]
+    se = np.std(values, axis=axis, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(
+        np.delete(values.shape, axis))
+    return np.mean(values, axis=axis), se
+
+
+def summarise(runs: Sequence[dict[str, Any]], nominal: dict, jittered: dict | None,
+              reference: dict | None) -> dict[str, list[dict[str, Any]]]:
+    """Per scenario ("sharing" / "no_sharing") and case, the figures of (a), (b), (c)."""
+    sharing = np.array([bool(run["sharing"]) for run in runs])
+    summary: dict[str, list[dict[str, Any]]] = {}
+    for name, mask in (("sharing", sharing), ("no_sharing", ~sharing)):
+        if not mask.any():
+            continue
+        rows = []
+        nom_mean, nom_se = mean_se(nominal["return"][mask])
+        for c, (intent, trigger) in enumerate(sc.CASES):
+            row: dict[str, Any] = {
+                "case": CASE_LABELS[c], "intent": intent, "trigger": trigger,
+                "seeds": int(mask.sum()),
+                "nominal_return_mean": float(nom_mean[c]),
+                "nominal_return_se": float(nom_se[c]),
+                "nominal_crash_rate": float(np.mean(nominal["crashed"][mask, c])),
+                "nominal_merge_rate": float(np.mean(nominal["merged"][mask, c])),
+            }
+            if jittered is not None:
+                per_run = jittered["return"][mask, c].mean(axis=-1)
+                j_mean, j_se = mean_se(per_run)
+                crash_per_run = jittered["crashed"][mask, c].mean(axis=-1)
+                row.update({
+                    "jittered_return_mean": float(j_mean),
+                    "jittered_return_se": float(j_se),
+                    "jittered_episode_crash_rate": float(np.mean(crash_per_run)),
+                    "jittered_episode_crash_rate_max_seed": float(np.max(crash_per_run)),
+                    "jittered_seed_crash_rate": float(np.mean(crash_per_run > 0)),
+                })
+            if reference is not None:
+                ref = reference["return"][mask, c]
+                diff = nominal["return"][mask, c] - ref
+                same = np.all(nominal["actions"][mask, c] == reference["actions"][mask, c],
+                              axis=-1)
+                r_mean, r_se = mean_se(ref)
+                row.update({
+                    "reference_return_mean": float(r_mean),
+                    "reference_return_se": float(r_se),
+                    "reference_crash_rate": float(np.mean(reference["crashed"][mask, c])),
+                    "jax_minus_reference_mean": float(np.mean(diff)),
+                    "jax_minus_reference_max_abs": float(np.max(np.abs(diff))),
+                    "same_actions_share": float(np.mean(same)),
+                })
+            rows.append(row)
+        summary[name] = rows
+    return summary
+
+
+def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[str, Any]],
+             config: EvalConfig = EvalConfig(),
+             progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """All three evaluations of R runs; a JSON-ready dict (`eval.json`).
+
+    Args:
+        env: the JAX env.
+        apply_fn: the Q-network's apply.
+        params: online parameters, leaves (R, ...).
+        env_params: the runs' env params, leaves (R, ...).
+        runs: R dicts with at least "sharing" (and "seed").
+        config: the evaluation settings.
+        progress: called with a line of text now and then.
+    """
+    say = progress or (lambda _: None)
+    evaluator = Evaluator(env, apply_fn, config)
+    sharing = [bool(run["sharing"]) for run in runs]
+    timing: dict[str, float] = {}
+
+    start = time.perf_counter()
+    nominal, jittered = evaluator(params, env_params)
+    timing["jax_eval_s"] = time.perf_counter() - start
+    say(f"evaluation (a) nominal starts and (b) {config.num_starts} jittered starts per case "
+        f"in the JAX env: {timing['jax_eval_s']:.1f} s (with compilation)")
+
+    reference = None
+    if config.reference:
+        start = time.perf_counter()
+        reference = reference_episodes(params, sharing, config.max_steps, say)
+        timing["reference_s"] = time.perf_counter() - start
+        say(f"evaluation (c) highway-env reference: {timing['reference_s']:.1f} s")
+
+    def listify(d):
+        return None if d is None else {k: np.asarray(v).tolist() for k, v in d.items()}
+
+    return {
+        "cases": list(CASE_LABELS),
+        "runs": [dict(run) for run in runs],
+        "config": dataclasses.asdict(config),
+        "summary": summarise(runs, nominal, jittered, reference),
+        "nominal": listify(nominal),
+        "jittered": None if jittered is None else {
+            "return_mean": jittered["return"].mean(-1).tolist(),
+            "crash_rate": jittered["crashed"].mean(-1).tolist(),
+            "merge_rate": jittered["merged"].mean(-1).tolist(),
+        },
+        "reference": listify(reference),
+        "timing": timing,
+    }

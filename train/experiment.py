@@ -1,0 +1,363 @@
+"""One experiment: train R runs (seeds x scenarios) together, evaluate, write the files.
+
+Used by `python -m train.dqn` and `python -m train.reproduce`. The loop is the trainer's single
+scan, run in chunks so that the host can report progress (compilation first, then steps per
+second and recent returns) and stop cleanly on Ctrl-C: the chunk in flight is finished, and
+everything finished so far is written (config, metrics, checkpoint, curves; the evaluation of
+those parameters too unless Ctrl-C is pressed again).
+
+Files written to `out`:
+    config.json        the DQN config, the runs, the evaluation settings, devices, versions
+    metrics.csv        learning curves: per run and bin of iterations (see `CSV_COLUMNS`)
+    checkpoint.msgpack the online parameters of every run (`train.checkpoint`)
+    learning_curves.png
+    eval.json          `train.evaluation.evaluate`'s output
+    run.json           status (complete / interrupted), timings, throughput
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import math
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from train.checkpoint import save_checkpoint
+from train.config import DQNConfig
+from train.evaluation import CASE_LABELS, EvalConfig, evaluate
+from train.plots import learning_curves
+from train.sharding import describe, make_mesh
+from train.trainer import METRIC_NAMES, Trainer, stack_trees
+
+CSV_COLUMNS = ("run", "seed", "sharing", "iteration", "env_steps", "episodes", "mean_return",
+               "crash_rate", "merge_rate", "mean_length", "loss", "q_mean", "epsilon",
+               "updates")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """Attributes:
+        dqn: the DQN's hyperparameters (shared by every run).
+        seeds: training seeds; each run's key is `jax.random.key(seed)`, the same for both
+            scenarios (as SB3's `seed=`), split inside the run into independent streams.
+        sharing: the scenarios, True = with intent sharing.
+        out: the output folder.
+        evaluation: the evaluation's settings; None skips the evaluation.
+        progress_reports: about how many chunks the run is cut into.
+        curve_points: about how many points per run `metrics.csv` holds.
+    """
+
+    dqn: DQNConfig
+    seeds: tuple[int, ...] = (0,)
+    sharing: tuple[bool, ...] = (True, False)
+    out: Path = Path("runs/dqn")
+    evaluation: EvalConfig | None = EvalConfig()
+    progress_reports: int = 20
+    curve_points: int = 100
+
+    def __post_init__(self):
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+        object.__setattr__(self, "sharing", tuple(bool(s) for s in self.sharing))
+        object.__setattr__(self, "out", Path(self.out))
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
+        if not self.sharing or len(set(self.sharing)) != len(self.sharing):
+            raise ValueError(f"sharing must be distinct and non-empty, got {self.sharing}")
+
+    @property
+    def runs(self) -> list[dict[str, Any]]:
+        """One dict per run, scenario-major: [{"run", "seed", "sharing"}]."""
+        return [{"run": i, "seed": seed, "sharing": sharing}
+                for i, (sharing, seed) in enumerate(
+                    (sh, s) for sh in self.sharing for s in self.seeds)]
+
+
+@dataclasses.dataclass
+class ExperimentResult:
+    status: str  # "complete", "interrupted" or "interrupted before training"
+    out: Path
+    runs: list[dict[str, Any]]
+    iterations_done: int
+    timing: dict[str, float]
+    evaluation: dict[str, Any] | None
+    params: Any  # leaves (R, ...), None if nothing was trained
+
+
+def chunk_length(num_iterations: int, reports: int) -> int:
+    """Iterations per chunk: a divisor of `num_iterations` near num_iterations / reports, so
+    that one compiled chunk covers the run (else the remainder is a second compilation)."""
+    target = max(1, math.ceil(num_iterations / max(reports, 1)))
+    for length in range(target, max(target // 2, 1) - 1, -1):
+        if num_iterations % length == 0:
+            return length
+    return target
+
+
+def bin_metrics(metrics: dict[str, np.ndarray], n_envs: int, points: int) -> list[dict]:
+    """Per run, bins of iterations -> learning-curve rows (`CSV_COLUMNS` less run/seed/sharing).
+
+    Args:
+        metrics: {name: (R, T)} per-iteration sums over envs (`train.trainer.METRIC_NAMES`).
+    """
+    num_runs, total = metrics["episodes"].shape
+    width = max(1, math.ceil(total / max(points, 1)))
+    updates = metrics["updates"]
+    updated = np.diff(np.concatenate([np.zeros((num_runs, 1)), updates], axis=1), axis=1) > 0
+    rows: list[list[dict]] = [[] for _ in range(num_runs)]
+    for start in range(0, total, width):
+        end = min(start + width, total)
+        sl = slice(start, end)
+        for r in range(num_runs):
+            episodes = metrics["episodes"][r, sl].sum()
+            mask = updated[r, sl]
+
+            def per_episode(name, r=r, sl=sl, episodes=episodes):
+                return float(metrics[name][r, sl].sum() / episodes) if episodes else math.nan
+
+            rows[r].append({
+                "iteration": end,
+                "env_steps": end * n_envs,
+                "episodes": int(episodes),
+                "mean_return": per_episode("return_sum"),
+                "crash_rate": per_episode("crashes"),
+                "merge_rate": per_episode("merges"),
+                "mean_length": per_episode("length_sum"),
+                "loss": float(metrics["loss"][r, sl][mask].mean()) if mask.any() else math.nan,
+                "q_mean": float(metrics["q_mean"][r, sl][mask].mean()) if mask.any()
+                else math.nan,
+                "epsilon": float(metrics["epsilon"][r, sl].mean()),
+                "updates": int(updates[r, end - 1]),
+            })
+    return rows
+
+
+def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]]) -> Path:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for run, run_rows in zip(runs, rows, strict=True):
+            for row in run_rows:
+                writer.writerow({"run": run["run"], "seed": run["seed"],
+                                 "sharing": int(run["sharing"]), **row})
+    return path
+
+
+def _write_json(path: Path, data: Any) -> Path:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON-serialisable: {type(value)}")
+
+
+def _recent(metrics: dict[str, np.ndarray], mask: np.ndarray) -> tuple[float, float]:
+    """Mean return and crash rate of the episodes that ended in these iterations."""
+    episodes = metrics["episodes"][mask].sum()
+    if not episodes:
+        return math.nan, math.nan
+    return (float(metrics["return_sum"][mask].sum() / episodes),
+            float(metrics["crashes"][mask].sum() / episodes))
+
+
+def env_source_hash(env) -> str | None:
+    """sha256 of the env's package sources (e.g. jaxmerge/*.py): ties results to a scenario."""
+    module = sys.modules.get(type(env).__module__.split(".")[0])
+    if module is None or getattr(module, "__file__", None) is None:
+        return None
+    digest = hashlib.sha256()
+    for path in sorted(Path(module.__file__).parent.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def run_experiment(exp: ExperimentConfig, env=None,
+                   log: Callable[[str], None] = print) -> ExperimentResult:
+    """Train, evaluate and write every file of one experiment (see the module docstring)."""
+    wall_start = time.perf_counter()
+    c = exp.dqn
+    out = exp.out
+    out.mkdir(parents=True, exist_ok=True)
+    runs = exp.runs
+    num_runs = len(runs)
+    if env is None:
+        import jaxmerge
+
+        env = jaxmerge.IntentMerge()
+    mesh = make_mesh(num_runs, c.n_envs)
+    trainer = Trainer(c, env, mesh=mesh)
+    batched = trainer.batched()
+
+    _write_json(out / "config.json", {
+        "dqn": c.to_dict(),
+        "runs": runs,
+        "evaluation": None if exp.evaluation is None else dataclasses.asdict(exp.evaluation),
+        "derived": {"num_iterations": c.num_iterations, "num_updates_per_run": c.num_updates,
+                    "buffer_rows": c.buffer_rows, "target_every_iterations": c.target_every},
+        "devices": describe(mesh),
+        "versions": {"python": platform.python_version(), "jax": jax.__version__},
+        "env_source_sha256": env_source_hash(env),
+        "command": sys.argv,
+    })
+    log(f"{num_runs} runs ({len(exp.seeds)} seeds x "
+        f"{'/'.join('sharing' if s else 'no sharing' for s in exp.sharing)}), preset "
+        f"{c.preset}: {c.n_envs} envs per run, {c.total_steps:,} env steps and "
+        f"{c.num_updates:,} updates of batch {c.batch_size} per run, on {describe(mesh)}")
+
+    keys = jnp.stack([jax.random.key(run["seed"]) for run in runs])
+    env_params = stack_trees([env.default_params.replace(sharing=jnp.asarray(run["sharing"]))
+                              for run in runs])
+    timing: dict[str, float] = {}
+    total = c.num_iterations
+    length = chunk_length(total, exp.progress_reports)
+    chunks = [(t0, min(length, total - t0)) for t0 in range(0, total, length)]
+    collected: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
+    done_iterations = 0
+    status = "complete"
+    state = None
+
+    train_start = None
+    pending = None  # (t0, size, metrics not yet fetched) of the chunk in flight
+
+    def record(t0: int, size: int, metrics) -> None:
+        nonlocal done_iterations, pending
+        metrics = jax.device_get(metrics)  # blocks until the chunk is done; Ctrl-C lands here
+        for name in METRIC_NAMES:
+            collected[name].append(np.asarray(metrics[name]))
+        done_iterations = t0 + size
+        pending = None
+        elapsed = time.perf_counter() - chunk_start
+        line = (f"[{done_iterations:>{len(str(total))}}/{total} it, "
+                f"{done_iterations * c.n_envs:,} env steps/run] "
+                f"{num_runs * c.n_envs * size / elapsed:,.0f} env steps/s")
+        for sharing in exp.sharing:
+            mask = np.array([r["sharing"] == sharing for r in runs])
+            ret, crash = _recent({k: v[mask] for k, v in metrics.items()},
+                                 np.ones((mask.sum(), size), bool))
+            line += (f" | {'sharing' if sharing else 'no sharing'}: return {ret:6.3f}, "
+                     f"crash {100 * crash:4.1f} %")
+        line += f" | eps {float(metrics['epsilon'][0, -1]):.3f}"
+        log(line)
+
+    try:
+        log(f"compiling the training loop (init and one chunk of {length} iterations) ...")
+        start = time.perf_counter()
+        state = jax.block_until_ready(batched.init(keys, env_params))
+        compiled = {length: batched.lower_run(state, length, env_params).compile()}
+        timing["compile_s"] = time.perf_counter() - start
+        log(f"compiled in {timing['compile_s']:.1f} s")
+        train_start = time.perf_counter()
+        for t0, size in chunks:
+            if size not in compiled:
+                start = time.perf_counter()
+                compiled[size] = batched.lower_run(state, size, env_params).compile()
+                timing["compile_s"] += time.perf_counter() - start
+            chunk_start = time.perf_counter()
+            state, metrics = compiled[size](state, jnp.int32(t0), env_params)
+            pending = (t0, size, metrics)
+            record(*pending)
+    except KeyboardInterrupt:
+        status = "interrupted" if (done_iterations or pending) else "interrupted before training"
+        log(f"\ninterrupted after {done_iterations}/{total} iterations")
+        if pending is not None:
+            log("finishing the chunk in flight (Ctrl-C again to drop it) ...")
+            try:
+                record(*pending)
+            except KeyboardInterrupt:
+                state = None  # its parameters belong to the unfinished chunk
+        log(f"keeping the {done_iterations} iterations done")
+    if train_start is not None:
+        timing["train_s"] = time.perf_counter() - train_start
+
+    finished = done_iterations > 0 and state is not None and not any(
+        getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(state.params))
+    if done_iterations:
+        timing["env_steps_per_s"] = num_runs * c.n_envs * done_iterations / timing["train_s"]
+        timing["updates_per_s"] = num_runs * float(collected["updates"][-1][0, -1]) / timing[
+            "train_s"]
+    metrics_all = ({name: np.concatenate(v, axis=1) for name, v in collected.items()}
+                   if done_iterations else None)
+    params = None
+    evaluation = None
+    if metrics_all is not None:
+        rows = bin_metrics(metrics_all, c.n_envs, exp.curve_points)
+        write_metrics_csv(out / "metrics.csv", runs, rows)
+        learning_curves(out / "learning_curves.png", [
+            {"label": f"seed {run['seed']}", "sharing": run["sharing"],
+             **{k: np.array([row[k] for row in run_rows]) for k in
+                ("env_steps", "mean_return", "crash_rate", "loss")}}
+            for run, run_rows in zip(runs, rows, strict=True)],
+            title=f"DQN ({c.preset} preset), {num_runs} runs")
+    if finished:
+        params = jax.device_get(state.params)
+        save_checkpoint(out / "checkpoint.msgpack", c, params, runs, env.obs_dim,
+                        env.num_actions, extra={"iterations_done": done_iterations,
+                                                "status": status})
+        log(f"wrote {out / 'checkpoint.msgpack'}, metrics.csv, learning_curves.png")
+        if exp.evaluation is not None:
+            try:
+                start = time.perf_counter()
+                evaluation = evaluate(env, trainer.apply, params, env_params, runs,
+                                      exp.evaluation, progress=log)
+                timing["eval_s"] = time.perf_counter() - start
+                evaluation["status"] = status
+                _write_json(out / "eval.json", evaluation)
+                log(format_summary(evaluation))
+            except KeyboardInterrupt:
+                log("evaluation interrupted; the checkpoint and metrics are kept")
+                status = status + ", evaluation interrupted"
+    timing["wall_s"] = time.perf_counter() - wall_start
+    _write_json(out / "run.json", {"status": status, "iterations_done": done_iterations,
+                                   "iterations_total": total, "timing": timing,
+                                   "devices": describe(mesh)})
+    log(f"done ({status}) in {timing['wall_s']:.1f} s; files in {out}/")
+    return ExperimentResult(status=status, out=out, runs=runs, iterations_done=done_iterations,
+                            timing=timing, evaluation=evaluation, params=params)
+
+
+def format_summary(evaluation: dict[str, Any]) -> str:
+    """A text table of the nominal (and jittered / reference) figures per case."""
+    lines = []
+    for scenario, rows in evaluation["summary"].items():
+        lines.append(f"\n{'with' if scenario == 'sharing' else 'without'} intent sharing "
+                     f"({rows[0]['seeds']} seeds):")
+        head = f"  {'case':<14} {'nominal reward':>18} {'crash':>6}"
+        if "jittered_return_mean" in rows[0]:
+            head += f" {'jittered reward':>18} {'ep. crash':>9}"
+        if "reference_return_mean" in rows[0]:
+            head += f" {'highway-env':>12} {'jax - ref':>10}"
+        lines.append(head)
+        for row in rows:
+            line = (f"  {row['case']:<14} {row['nominal_return_mean']:8.3f} +- "
+                    f"{row['nominal_return_se']:6.3f} {100 * row['nominal_crash_rate']:5.0f}%")
+            if "jittered_return_mean" in row:
+                line += (f" {row['jittered_return_mean']:8.3f} +- {row['jittered_return_se']:6.3f}"
+                         f" {100 * row['jittered_episode_crash_rate']:8.1f}%")
+            if "reference_return_mean" in row:
+                line += (f" {row['reference_return_mean']:12.3f}"
+                         f" {row['jax_minus_reference_mean']:10.3f}")
+            lines.append(line)
+    return "\n".join(lines)
+
+
+__all__ = ["CASE_LABELS", "ExperimentConfig", "ExperimentResult", "run_experiment",
+           "format_summary", "bin_metrics", "chunk_length"]

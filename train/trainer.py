@@ -1,0 +1,312 @@
+"""The DQN loop: the whole run is one `lax.scan`, vmappable over seeds.
+
+`make_train(config, env, env_params) -> train(key)` as PureJaxRL's: `jax.jit(jax.vmap(train))`
+of a batch of keys trains that many independent runs at once. `make_trainer` exposes the pieces
+(`init`, `run` a chunk of iterations, `train`) so that the CLI can run the same scan in chunks
+for progress reports and Ctrl-C, with results equal to the one-call run.
+
+One iteration t (0-based) of the loop, in SB3's order (`OffPolicyAlgorithm.collect_rollouts`,
+`DQN._on_step`, `DQN.train`), with n = `config.n_envs`:
+
+1. act: uniformly random while t * n < learning_starts (SB3 `_sample_action`), else
+   epsilon-greedy with epsilon = linear_epsilon(t * n / total_steps);
+2. step every env (auto-reset inside `env.step`) and store the transition, with the finished
+   episode's last observation as s' and only *termination* as "done";
+3. copy the online parameters to the target network when (t + 1) % target_every == 0;
+4. when (t + 1) * n > learning_starts and (t + 1) % train_freq == 0: `gradient_steps` Adam
+   steps on the Huber loss, each on a fresh uniform batch, gradients clipped to norm 10.
+
+Keys: each run's key is split once into independent streams for the network's initialisation,
+exploration, replay sampling and the environments; iteration t uses `fold_in(stream, t)`, so no
+key is used twice and a chunked run draws exactly what the one-call run draws.
+
+Env API (gymnax-style, see `jaxmerge.IntentMerge`): `env.obs_dim`, `env.num_actions`,
+`env.default_params`, `env.reset(key, params) -> (obs, state)` and
+`env.step(key, state, action, params) -> (obs, state, reward, terminated, truncated, info)`
+with auto-reset and `info["final_obs"]`, `info["episode_return"]`, `info["episode_length"]`
+(and optionally `info["episode_crashed"]`, `info["episode_merged"]`) valid where done.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from train.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
+from train.config import DQNConfig
+from train.losses import dqn_loss, linear_epsilon
+from train.networks import QNetwork, init_params, make_q_network
+
+METRIC_NAMES = ("episodes", "return_sum", "length_sum", "crashes", "merges", "loss", "q_mean",
+                "epsilon", "updates")
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything the loop carries (unbatched shapes; vmapped runs add a leading run axis).
+
+    Attributes:
+        params, target_params: online and target Q-network parameters.
+        opt_state: Adam's state (with the clip's empty state).
+        buffer: the replay buffer, (rows, n_envs, ...) fields.
+        env_state: the envs' states, leaves (n_envs, ...).
+        obs: (n_envs, obs_dim) float32, the current observations.
+        explore_key, sample_key, env_key: the run's base keys of those streams.
+        num_updates: () int32, gradient steps done so far.
+    """
+
+    params: Any
+    target_params: Any
+    opt_state: Any
+    buffer: ReplayBuffer
+    env_state: Any
+    obs: jax.Array
+    explore_key: jax.Array
+    sample_key: jax.Array
+    env_key: jax.Array
+    num_updates: jax.Array
+
+
+def default_env():
+    """The scenario's JAX env (imported lazily: the trainer itself is env-agnostic)."""
+    import jaxmerge
+
+    return jaxmerge.IntentMerge()
+
+
+def _as_key(key: jax.Array) -> jax.Array:
+    """Typed PRNG keys pass through; legacy uint32 (2,) keys are wrapped."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    return jax.random.wrap_key_data(key)
+
+
+class Trainer:
+    """The DQN's functions for one config and env (all pure; jit/vmap them as you like).
+
+    Args:
+        config: the hyperparameters.
+        env: a gymnax-style env (default `jaxmerge.IntentMerge()`).
+        env_params: the env's params used when none are passed (default `env.default_params`).
+        mesh: a `jax.sharding.Mesh` with axes ("run", "env") to shard over, or None. With a mesh
+            the env-indexed arrays are constrained to the "env" axis inside the loop.
+    """
+
+    def __init__(self, config: DQNConfig, env=None, env_params=None, mesh=None):
+        self.config = config
+        self.env = default_env() if env is None else env
+        self.env_params = self.env.default_params if env_params is None else env_params
+        self.mesh = mesh
+        self.network: QNetwork = make_q_network(self.env.num_actions, config.hidden_sizes)
+        self.optimizer = optax.chain(
+            optax.clip_by_global_norm(config.max_grad_norm),
+            optax.adam(config.learning_rate, eps=config.adam_eps),
+        )
+
+    # ------------------------------------------------------------------ pieces
+    def apply(self, params, obs: jax.Array) -> jax.Array:
+        """Q-values (..., num_actions) of obs (..., obs_dim)."""
+        return self.network.apply(params, obs)
+
+    def _constrain_env(self, tree):
+        """Shard env-indexed leaves over the mesh's "env" axis (no-op without a mesh)."""
+        if self.mesh is None or self.mesh.shape.get("env", 1) == 1:
+            return tree
+        sharding = NamedSharding(self.mesh, P("env"))
+        return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, sharding), tree)
+
+    def init(self, key: jax.Array, env_params=None) -> TrainState:
+        """A fresh run from its key: network, optimiser, empty buffer, reset envs."""
+        c = self.config
+        env_params = self.env_params if env_params is None else env_params
+        init_key, explore_key, sample_key, env_key = jax.random.split(_as_key(key), 4)
+        params = init_params(self.network, init_key, self.env.obs_dim)
+        # The reset draws from a key of its own, derived so that the env stream's per-iteration
+        # keys fold_in(env_key, t) never meet it.
+        reset_key, env_key = jax.random.split(env_key)
+        obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
+            jax.random.split(reset_key, c.n_envs), env_params)
+        return TrainState(
+            params=params,
+            target_params=params,
+            opt_state=self.optimizer.init(params),
+            buffer=buffer_init(c.buffer_rows, c.n_envs, self.env.obs_dim),
+            env_state=self._constrain_env(env_state),
+            obs=self._constrain_env(obs.astype(jnp.float32)),
+            explore_key=explore_key,
+            sample_key=sample_key,
+            env_key=env_key,
+            num_updates=jnp.zeros((), jnp.int32),
+        )
+
+    def epsilon(self, t: jax.Array) -> jax.Array:
+        """() epsilon used to act at iteration t."""
+        c = self.config
+        return linear_epsilon(t * c.n_envs / c.total_steps, c.exploration_initial_eps,
+                              c.exploration_final_eps, c.exploration_fraction)
+
+    def _gradient_step(self, params, target_params, opt_state, buffer: ReplayBuffer,
+                       key: jax.Array):
+        c = self.config
+        batch = buffer_sample(buffer, key, c.batch_size)
+        (loss, aux), grads = jax.value_and_grad(dqn_loss, has_aux=True)(
+            params, target_params, self.network.apply, batch, c.gamma, c.huber_delta)
+        updates, opt_state = self.optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss, jnp.mean(aux["q"])
+
+    def _train_call(self, state: TrainState, t: jax.Array):
+        """`gradient_steps` updates (SB3 `DQN.train`); returns state, mean loss, mean Q."""
+        keys = jax.random.split(jax.random.fold_in(state.sample_key, t), self.config.gradient_steps)
+
+        def one(carry, key):
+            params, opt_state = carry
+            params, opt_state, loss, q = self._gradient_step(params, state.target_params,
+                                                             opt_state, state.buffer, key)
+            return (params, opt_state), (loss, q)
+
+        (params, opt_state), (losses, qs) = jax.lax.scan(one, (state.params, state.opt_state),
+                                                         keys)
+        state = state.replace(params=params, opt_state=opt_state,
+                              num_updates=state.num_updates + self.config.gradient_steps)
+        return state, jnp.mean(losses), jnp.mean(qs)
+
+    def step(self, state: TrainState, t: jax.Array, env_params=None):
+        """One iteration t (see the module docstring). Returns (state, metrics of this step).
+
+        `t` must not be batched under vmap: the target copy and the training call are
+        `lax.cond`s on it, which stay conditional only while their predicate is unbatched.
+        """
+        c, env = self.config, self.env
+        env_params = self.env_params if env_params is None else env_params
+
+        # 1. act
+        epsilon = self.epsilon(t)
+        coin_key, action_key = jax.random.split(jax.random.fold_in(state.explore_key, t))
+        greedy = jnp.argmax(self.apply(state.params, state.obs), axis=-1).astype(jnp.int32)
+        random_action = jax.random.randint(action_key, (c.n_envs,), 0, env.num_actions,
+                                           jnp.int32)
+        warmup = t * c.n_envs < c.learning_starts
+        explore = warmup | (jax.random.uniform(coin_key, (c.n_envs,)) < epsilon)
+        action = jnp.where(explore, random_action, greedy)
+
+        # 2. step and store
+        step_keys = jax.random.split(jax.random.fold_in(state.env_key, t), c.n_envs)
+        obs, env_state, reward, terminated, truncated, info = jax.vmap(
+            env.step, in_axes=(0, 0, 0, None))(step_keys, state.env_state, action, env_params)
+        done = terminated | truncated
+        next_obs = jnp.where(done[:, None], info["final_obs"], obs)
+        buffer = buffer_add(state.buffer, Transition(
+            obs=state.obs, action=action, reward=reward.astype(jnp.float32),
+            next_obs=next_obs.astype(jnp.float32), terminated=terminated))
+        state = state.replace(buffer=buffer, env_state=self._constrain_env(env_state),
+                              obs=self._constrain_env(obs.astype(jnp.float32)))
+
+        # 3. target copy, before the update (SB3 calls _on_step at the end of the rollout)
+        copy_target = (t + 1) % c.target_every == 0
+        target_params = jax.lax.cond(copy_target, lambda: state.params,
+                                     lambda: state.target_params)
+        state = state.replace(target_params=target_params)
+
+        # 4. train
+        train_now = ((t + 1) * c.n_envs > c.learning_starts) & ((t + 1) % c.train_freq == 0)
+        zero = jnp.zeros((), jnp.float32)
+        state, loss, q_mean = jax.lax.cond(train_now, lambda s: self._train_call(s, t),
+                                           lambda s: (s, zero, zero), state)
+
+        def finished(name):
+            value = info.get(name)
+            if value is None:
+                return jnp.zeros((), jnp.float32)
+            return jnp.sum(jnp.where(done, value, 0).astype(jnp.float32))
+
+        metrics = {
+            "episodes": jnp.sum(done.astype(jnp.float32)),
+            "return_sum": finished("episode_return"),
+            "length_sum": finished("episode_length"),
+            "crashes": finished("episode_crashed"),
+            "merges": finished("episode_merged"),
+            "loss": loss,
+            "q_mean": q_mean,
+            "epsilon": jnp.where(warmup, 1.0, epsilon).astype(jnp.float32),
+            "updates": state.num_updates.astype(jnp.float32),
+        }
+        return state, metrics
+
+    def run(self, state: TrainState, t0: jax.Array, length: int, env_params=None):
+        """Iterations t0 .. t0 + length - 1 in one `lax.scan`.
+
+        Returns:
+            (state, metrics) with metrics {name: (length,)} per iteration (`METRIC_NAMES`).
+        """
+        ts = jnp.asarray(t0, jnp.int32) + jnp.arange(length, dtype=jnp.int32)
+        return jax.lax.scan(lambda s, t: self.step(s, t, env_params), state, ts)
+
+    def train(self, key: jax.Array, env_params=None):
+        """The whole run from one key: `init` then all `config.num_iterations` iterations.
+
+        Returns:
+            (final TrainState, metrics {name: (num_iterations,)}).
+        """
+        state = self.init(key, env_params)
+        return self.run(state, 0, self.config.num_iterations, env_params)
+
+    # ------------------------------------------------------------------ batched, compiled
+    def batched(self) -> BatchedTrainer:
+        """Jitted, vmapped (over runs) `init` and `run`, sharded over `self.mesh` if set."""
+        return BatchedTrainer(self)
+
+
+def make_trainer(config: DQNConfig, env=None, env_params=None, mesh=None) -> Trainer:
+    return Trainer(config, env, env_params, mesh)
+
+
+def make_train(config: DQNConfig, env=None, env_params=None) -> Callable:
+    """PureJaxRL's entry point: `train(key, env_params=None) -> (state, metrics)`, pure.
+
+    `jax.jit(jax.vmap(make_train(config)))(jax.random.split(key, n))` trains n seeds at once;
+    `jax.vmap(train)(keys, stacked_env_params)` also varies the env's params (e.g. sharing).
+    """
+    return Trainer(config, env, env_params).train
+
+
+def stack_trees(trees):
+    """Stack pytrees with equal structure along a new leading axis."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+class BatchedTrainer:
+    """`init(keys (R,), env_params (R, ...))` and `run(state, t0, length, env_params)`, both
+    jitted and vmapped over R runs; with a mesh, run-indexed arrays are sharded over "run"."""
+
+    def __init__(self, trainer: Trainer):
+        self.trainer = trainer
+        mesh = trainer.mesh
+        spmd = "run" if mesh is not None else None
+        self._init = jax.jit(jax.vmap(trainer.init, in_axes=(0, 0), spmd_axis_name=spmd))
+        self._run = jax.jit(
+            jax.vmap(trainer.run, in_axes=(0, None, None, 0), spmd_axis_name=spmd),
+            static_argnums=(2,), donate_argnums=(0,))
+
+    def _put(self, tree):
+        mesh = self.trainer.mesh
+        if mesh is None:
+            return tree
+        return jax.device_put(tree, NamedSharding(mesh, P("run")))
+
+    def init(self, keys: jax.Array, env_params) -> TrainState:
+        return self._init(self._put(keys), self._put(env_params))
+
+    def run(self, state: TrainState, t0: int, length: int, env_params):
+        return self._run(state, jnp.int32(t0), length, self._put(env_params))
+
+    def lower_run(self, state: TrainState, length: int, env_params):
+        """The lowered chunk (for `.compile()` ahead of time, timed apart from training)."""
+        return self._run.lower(state, jnp.int32(0), length, self._put(env_params))
+
