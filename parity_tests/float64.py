@@ -1,15 +1,16 @@
 """Run a function in a child Python process with JAX's float64 on: `call_in_float64`.
 
 Why a process: in jax 0.10.2, switching `jax_enable_x64` within one process (the
-`jax.enable_x64` context manager, or `jax.config.update`) is not safe for code that closes over
-module-level numpy constants, as `jaxmerge` does (`road.LANE_X0`, ...). The constant's
-converted value is cached with the dtype of the first mode that traced it, and the other mode
-then fails: ``Executable(jit_subtract) expected parameter 1 of size 36 (f32[9]) but got buffer
-with incompatible size 72 (f64[9])`` for an eager float32 op after a float64 `jit`, and a
-lowering error ("broadcast_in_dim ... (tensor<9xf32>) -> tensor<1x9xf64>") the other way round.
-So the pytest session (and every float32 test in it) stays in float32, and each float64
-computation runs in a child started with ``JAX_ENABLE_X64=1``; arguments and results travel
-pickled.
+`jax.enable_x64` context manager, or `jax.config.update`) breaks code that closes over
+module-level numpy constants, as `jaxmerge` does (`road.LANE_X0`, ...). Observed, with
+``C = np.arange(9.0); f = lambda x: x[..., :1] - C``: after ``jax.jit(f)`` has run under
+float64, an eager ``f`` under float32 fails with ``Executable(jit_subtract) expected parameter
+1 of size 36 (f32[9]) but got buffer with incompatible size 72 (f64[9])``; the other way round,
+jitting under float64 after float32 fails to lower (``broadcast_in_dim ... (tensor<9xf32>) ->
+tensor<1x9xf64>``). A copy of ``C`` works, so the first mode's conversion of that array is
+reused. So the pytest session (and every float32 test in it) stays in float32, and each
+float64 computation runs in a child started with ``JAX_ENABLE_X64=1``; arguments and results
+travel pickled.
 
     result = call_in_float64("parity_tests.harness:float64_parity", episodes)
 

@@ -17,16 +17,20 @@ fixed sequence open loop. Plan kinds, each aimed at some events:
 | truncation | merge, the policy-step count started at 7-10 (see below) | truncations |
 
 Truncation cannot happen from a real start: AV 1's lowest target speed is 20 m/s, so from its
-start at x = 70 m it passes x = 370 m (termination) by the 16th policy step, before the 20-step
-limit. The `truncation` kind therefore starts both simulators with the same policy-step count
-(`EpisodeSpec.step_offset`), which tests the truncation (and the merge-time reward, which reads
-the count) in both simulators; it changes no dynamics.
+start on the ramp (now x = 45 m) it passes x = 370 m (termination) by its 17th policy step,
+before the 20-step limit (`test_parity_float64.test_no_truncation_from_a_real_start` holds
+this against the scenario's constants). The `truncation` kind therefore starts both
+simulators with the same policy-step count (`EpisodeSpec.step_offset`), which tests the
+truncation (and the merge-time reward, which reads the count) in both simulators; it changes
+no dynamics.
 
 `run_reference` records an `Episode` (snapshots before and after each policy step, the step's
 outputs, the events); `JaxRunner` steps many states at once (`jit(vmap(transition))` in fixed
-chunks, so one compile per dtype); `check_open_loop` and `check_one_step` compare; `locate`
-re-runs one policy step sub-step by sub-step in both simulators and names the first sub-step
-and field that diverge.
+chunks, so one compile per dtype); `run_parity` compares open loop and one step
+(`compare_open_loop`, `compare_one_step`); `locate` re-runs one policy step sub-step by
+sub-step in both simulators and names the first sub-step and field that diverge;
+`reference_ties` says whether the reference's own decision there is a tie; `parity_failures`
+states what breaks the parity claims.
 """
 
 from __future__ import annotations
@@ -67,31 +71,33 @@ EVENTS = ("merge", "highway_lane_change", "human_lane_change", "sender_action",
           "vehicle_crash", "av1_vehicle_crash", "obstacle_crash", "end_of_road", "truncation")
 
 # float64: the issue's tolerances, 1e-6 in every continuous field's unit (m, rad, m/s, s,
-# reward, normalised observation). Measured errors are ~1e-13 (benchmarks/parity.json): the
-# simulators evaluate the same float64 expressions in orders that differ by a few ulps.
+# reward, normalised observation). Measured errors are at most 2e-12 (benchmarks/parity.json):
+# the simulators evaluate the same float64 expressions, up to a few ulps of rounding.
 FLOAT64_TOLERANCE = 1e-6
 FLOAT64_TOLERANCES = {name: FLOAT64_TOLERANCE for name in STEP_CONTINUOUS}
 
 # float32 (JAX) against float64 (highway-env): tolerances chosen from the full set's measured
-# largest errors (benchmarks/parity.json, "float32" / "max_error"), open loop over whole
-# episodes and one step from translated states, with a margin of 4x or more for other
-# scenarios, seeds and CPUs. The errors are float32 rounding: positions up to 460 m carry
-# 3e-5 m per rounding, and an episode's 240 sub-steps accumulate them (growth ~1.5e-4 m per
-# policy step at most). A simulation bug (a wrong update order, a missed MOBIL decision, a
-# lost impact) moves a vehicle by centimetres to metres, above every tolerance here.
+# largest errors outside excused divergences (benchmarks/parity.json, "float32" /
+# "max_error_outside_excused_divergences"; "open loop / one step" below), with a margin of 3x
+# or more for other scenarios, seeds and CPUs. The errors are float32 rounding: a position up
+# to 460 m is rounded to 3e-5 m, and an episode's 255 sub-steps accumulate that (growth at
+# most 1.7e-4 m per policy step). A simulation bug (a wrong update order, a missed MOBIL
+# decision, a lost impact) moves a vehicle by centimetres to metres, above these.
 FLOAT32_TOLERANCES = {
-    "position": 1e-2,  # m; measured 2.3e-3 open loop (16 policy steps), 5.2e-4 one step
-    "heading": 1e-5,  # rad; measured 8.0e-7
-    "speed": 1e-3,  # m/s; measured 7.7e-5
+    "position": 1e-2,  # m; measured 2.7e-3 / 4.5e-4 (17 policy steps open loop)
+    "heading": 1e-5,  # rad; measured 1.1e-6 / 3.4e-7
+    "speed": 1e-3,  # m/s; measured 5.8e-5 / 1.4e-5
     "target_speed": 1e-5,  # m/s; measured 9.5e-7 (float32 rounding of a jittered start)
-    "impact": 1e-3,  # m; measured 4.7e-5
-    "timer": 1e-3,  # s; measured 5.3e-5 (float32 sums of dt = 1/15 s)
-    "episode_return": 1e-3,  # reward; measured 7.9e-5 open loop, 1.6e-4 one step
-    "obs": 1e-3,  # normalised; measured 5.2e-5 (x / 100 m, v / 30 m/s)
-    "front_gap": 1e-2, "rear_gap": 1e-2,  # m, as position
-    "front_speed": 1e-3, "rear_speed": 1e-3, "speed_at_merge": 1e-3,  # m/s, as speed
+    "impact": 1e-3,  # m; measured 7.5e-5 / 1.6e-5
+    "timer": 1e-3,  # s; measured 4.1e-5 / 6.7e-7 (float32 sums of dt = 1/15 s)
+    "episode_return": 1e-3,  # reward; measured 3.3e-5 / 2.4e-5
+    "obs": 1e-3,  # normalised (x / 100 m, v / 30 m/s); measured 2.8e-5 / 4.8e-6
+    "front_gap": 1e-2, "rear_gap": 1e-2,  # m, as position; measured 1.4e-3 / 2.6e-4
+    "front_speed": 1e-3, "rear_speed": 1e-3, "speed_at_merge": 1e-3,  # m/s; measured 3.8e-5
 }
-FLOAT32_TOLERANCES |= {name: 1e-3 for name in STEP_CONTINUOUS  # reward; measured 1.6e-4
+# Reward and its terms; measured 3.3e-5 / 2.5e-5, the merge's log-gap terms (0.5 / gap per m
+# of gap error) dominating.
+FLOAT32_TOLERANCES |= {name: 1e-3 for name in STEP_CONTINUOUS
                        if name == "reward" or name.startswith("reward_")}
 assert set(FLOAT32_TOLERANCES) == set(STEP_CONTINUOUS)
 
@@ -445,6 +451,12 @@ class Divergence:
         """The reference's own outcome at the diverging sub-step is decided by rounding."""
         return bool(self.ties)
 
+    def excused(self, episode: Episode) -> bool:
+        """A divergence the parity claims allow: at a reference tie, in the episode's last
+        policy step (so nothing compared later can inherit it). All such divergences seen are
+        a crashed AV 1's contact with what it hit, in the step that ends the episode."""
+        return self.at_tie and self.step == episode.steps - 1
+
     def message(self) -> str:
         where = "at the reset" if self.step < 0 else f"at policy step {self.step} (0-based)"
         if self.step >= 0:
@@ -457,13 +469,8 @@ class Divergence:
                 f"  {self.spec.describe_scenario()}")
 
 
-def compare_step(reference: dict, jax_values: dict, tolerances) -> list[tr.FieldDiff]:
-    """The fields of one policy step (state + outputs) out of tolerance."""
-    diffs = tr.field_errors(reference, jax_values, STEP_FIELDS, STEP_CONTINUOUS)
-    return tr.failures(diffs, tolerances, STEP_CONTINUOUS)
-
-
 def errors_of_step(reference: dict, jax_values: dict) -> dict[str, tr.FieldDiff]:
+    """Every field of one policy step (state + outputs): `translate.field_errors`."""
     return tr.field_errors(reference, jax_values, STEP_FIELDS, STEP_CONTINUOUS)
 
 
@@ -628,9 +635,11 @@ def locate(runner: JaxRunner, spec: EpisodeSpec, actions: Sequence[int], step: i
 
 
 def divergence(runner: JaxRunner, episode: Episode, comparison: EpisodeComparison, tolerances,
-               jax_states_before: Sequence | None, mode: str) -> Divergence | None:
-    """The first divergence of a comparison, located to its sub-step (None if within
-    tolerance). `jax_states_before[k]` is the JAX state before policy step k (open loop: the
+               jax_states_before: Sequence | None, mode: str,
+               tie_margin: float | None = None) -> Divergence | None:
+    """The first divergence of a comparison, located to its sub-step, with the reference's
+    ties there (`reference_ties` at `tie_margin`, default `TIE_MARGIN`); None if within
+    tolerance. `jax_states_before[k]` is the JAX state before policy step k (open loop: the
     JAX run's own; one step: the translated reference state)."""
     first = comparison.first_failure(tolerances)
     if first is None:
@@ -642,14 +651,18 @@ def divergence(runner: JaxRunner, episode: Episode, comparison: EpisodeCompariso
                                 jax_states_before[step], tolerances)
     ties = ([] if substep is None else
             reference_ties(_reference_before(episode.spec, episode.actions[:step]),
-                           episode.actions[step], substep))
+                           episode.actions[step], substep,
+                           TIE_MARGIN if tie_margin is None else tie_margin))
     return Divergence(episode.spec, step, substep, sub_diffs or diffs, mode, ties)
 
 
-# A decision of the reference is a tie when its margin is below this (m): the float64 runs
-# differ by ~1e-13 m before any divergence (benchmarks/parity.json), so a margin of 1e-9 m
-# can be flipped by rounding alone, and a larger one cannot.
-TIE_MARGIN = 1e-9  # m
+# A decision of the reference is a tie when its margin is below what the JAX run's own error
+# can flip. float64: the runs differ by at most 1.9e-12 m (benchmarks/parity.json), so a
+# margin of 1e-9 m can be flipped by rounding alone, a larger one cannot. float32: the runs
+# differ by up to ~3e-3 m, so decisions within the float32 position tolerance are not
+# resolvable in float32.
+TIE_MARGIN = 1e-9  # m, float64
+FLOAT32_TIE_MARGIN = FLOAT32_TOLERANCES["position"]  # m, 1e-2
 
 
 def _sat_margins(a, b, dt: float) -> tuple[float, float, float, float]:
@@ -750,10 +763,10 @@ class ParityRun:
     one_step: list[EpisodeComparison]
     open_loop_states: list[list]
 
-    def divergences(self, runner: JaxRunner, tolerances,
-                    limit: int | None = None) -> list[Divergence]:
+    def divergences(self, runner: JaxRunner, tolerances, limit: int | None = None,
+                    tie_margin: float | None = None) -> list[Divergence]:
         """The first `limit` (default: all) divergences, each located to its sub-step and
-        checked for a reference tie there; one-step ones first."""
+        checked for a reference tie there (at `tie_margin`); one-step ones first."""
         out = []
         for mode, comparisons in (("one step", self.one_step), ("open loop", self.open_loop)):
             for i, (episode, comparison) in enumerate(zip(self.episodes, comparisons,
@@ -766,7 +779,8 @@ class ParityRun:
                     before = [runner.state(snap) for snap in episode.before]
                 else:
                     before = self.open_loop_states[i]
-                out.append(divergence(runner, episode, comparison, tolerances, before, mode))
+                out.append(divergence(runner, episode, comparison, tolerances, before, mode,
+                                      tie_margin))
         return out
 
 
@@ -817,3 +831,22 @@ def float64_parity(episodes: Sequence[Episode], limit: int | None = None):
     result = run_parity(runner, episodes)
     divergences = result.divergences(runner, FLOAT64_TOLERANCES, limit)
     return result, divergences, time.perf_counter() - start
+
+
+def parity_failures(run: ParityRun, divergences: Sequence[Divergence], tolerances) -> list[str]:
+    """What breaks the parity claims, as messages (empty: the claims hold).
+
+    Every (mode, episode) out of `tolerances` at some policy step must have its divergence
+    located in `divergences`, and every divergence must be excused (`Divergence.excused`).
+    """
+    episodes = {e.spec.index: e for e in run.episodes}
+    located = {(d.mode, d.spec.index) for d in divergences}
+    out = [d.message() for d in divergences if not d.excused(episodes[d.spec.index])]
+    for mode, comparisons in (("one step", run.one_step), ("open loop", run.open_loop)):
+        for c in comparisons:
+            if len(c.steps) != episodes[c.spec.index].steps:
+                out.append(f"{mode}: {c.spec.name} compared {len(c.steps)} policy steps of "
+                           f"{episodes[c.spec.index].steps}")
+            if c.first_failure(tolerances) is not None and (mode, c.spec.index) not in located:
+                out.append(f"{mode}: {c.spec.name} fails but its divergence was not located")
+    return out

@@ -1,11 +1,12 @@
 """Run the full parity set and write its figures.
 
-    python -m parity_tests.report                 # 210 episodes, ~5 min on 2 cores
+    python -m parity_tests.report                 # 210 episodes, ~4 min on 2 cores
     python -m parity_tests.report --episodes 28   # the CI subset (figures not written)
 
 Writes `benchmarks/parity.json` (every figure) and the `## Parity` section of
 `benchmarks/RESULTS.md` (the rest of that file is left as it is). Nothing is written unless the
-set is at least the full set and covers every event, case and plan kind.
+set is at least the full set, covers every event, case and plan kind, and has no divergence
+beyond the excused ones (`harness.Divergence.excused`); the exit status is 1 then.
 """
 
 from __future__ import annotations
@@ -64,6 +65,31 @@ def _clean(value):
     return value
 
 
+def precision_figures(run: h.ParityRun, divergences: list[h.Divergence], tolerances) -> dict:
+    """The figures of one precision: errors, discrete matches, divergences and their kind."""
+    n = len(run.episodes)
+    by_index = {e.spec.index: e for e in run.episodes}
+    excused = [d for d in divergences if d.excused(by_index[d.spec.index])]
+    return {
+        "max_error": {"open_loop": fg.max_errors(run.open_loop),
+                      "one_step": fg.max_errors(run.one_step)},
+        "max_error_outside_excused_divergences": fg.max_errors_before(run, excused),
+        "discrete_mismatches": {mode: [m.describe() for m in fg.mismatches(run, mode)]
+                                for mode in ("open loop", "one step")},
+        "share_all_discrete_match": {
+            mode: sum(fg.all_discrete_match(run, mode)) / n for mode in ("open loop",
+                                                                       "one step")},
+        "episodes_within_tolerance": {
+            mode.replace("_", " "): sum(c.first_failure(tolerances) is None for c in comps)
+            for mode, comps in (("open_loop", run.open_loop), ("one_step", run.one_step))},
+        "divergences": [{"episode": d.spec.index, "mode": d.mode, "policy_step": d.step,
+                         "substep": d.substep, "excused": d in excused, "message": d.message()}
+                        for d in divergences],
+        "episodes_with_excused_divergences": len({d.spec.index for d in excused}),
+        "unexcused_divergences": [d.message() for d in divergences if d not in excused],
+    }
+
+
 def run(n: int) -> dict:
     t0 = time.perf_counter()
     specs = h.parity_set(n)
@@ -81,49 +107,26 @@ def run(n: int) -> dict:
 
     # float64: the issue's tolerances, in a float64 child process (see `float64`).
     t1 = time.perf_counter()
-    run64, divergences, seconds64 = call_in_float64("parity_tests.harness:float64_parity",
-                                                    episodes, 20)
+    run64, divergences64, seconds64 = call_in_float64("parity_tests.harness:float64_parity",
+                                                      episodes)
     out["seconds"]["jax_float64_with_compile"] = seconds64
     out["seconds"]["float64_child_process"] = time.perf_counter() - t1
-    out["float64"] = {
-        "tolerance": h.FLOAT64_TOLERANCE,
-        "max_error": {"open_loop": fg.max_errors(run64.open_loop),
-                      "one_step": fg.max_errors(run64.one_step)},
-        "discrete_mismatches": {"open_loop": len(fg.mismatches(run64, "open loop")),
-                                "one_step": len(fg.mismatches(run64, "one step"))},
-        "episodes_within_tolerance": sum(
-            c.first_failure(h.FLOAT64_TOLERANCES) is None for c in run64.open_loop),
-        "divergences": [d.message() for d in divergences],
-    }
+    out["float64"] = precision_figures(run64, divergences64, h.FLOAT64_TOLERANCES)
+    out["float64"]["tolerance"] = h.FLOAT64_TOLERANCE
+    out["float64"]["tie_margin"] = h.TIE_MARGIN
 
     # float32: measured, against the tolerances chosen from these measurements.
     t2 = time.perf_counter()
     runner32 = h.JaxRunner(np.float32)
     run32 = h.run_parity(runner32, episodes)
+    divergences32 = run32.divergences(runner32, h.FLOAT32_TOLERANCES,
+                                      tie_margin=h.FLOAT32_TIE_MARGIN)
     out["seconds"]["jax_float32_with_compile"] = time.perf_counter() - t2
-    mismatches = fg.mismatches(run32, "open loop")
-    one_step_mismatches = fg.mismatches(run32, "one step")
-    strict = fg.all_discrete_match(run32, "open loop")
-    with_ties = fg.all_discrete_match(run32, "open loop", allow_ties=True)
-    tie_slots = sorted({(m.field, m.index[0], fg.describe_lane(int(m.reference)),
-                         fg.describe_lane(int(m.jax))) for m in mismatches if m.tie})
-    out["float32"] = {
-        "tolerances": h.FLOAT32_TOLERANCES,
-        "max_error": {"open_loop": fg.max_errors(run32.open_loop),
-                      "one_step": fg.max_errors(run32.one_step)},
-        "error_growth_open_loop": fg.error_growth(run32.open_loop, GROWTH_FIELDS),
-        "error_growth_one_step": fg.error_growth(run32.one_step, GROWTH_FIELDS),
-        "share_all_discrete_match": sum(strict) / n,
-        "share_all_discrete_match_but_lane_boundary_ties": sum(with_ties) / n,
-        "discrete_mismatches": [m.describe() for m in mismatches],
-        "one_step_discrete_mismatches": [m.describe() for m in one_step_mismatches],
-        "lane_boundary_ties": {"count": sum(m.tie for m in mismatches),
-                               "kinds": [list(t) for t in tie_slots]},
-        "episodes_within_tolerance": sum(
-            c.first_failure(h.FLOAT32_TOLERANCES) is None for c in run32.open_loop),
-        "divergences_beyond_ties": [
-            m.describe() for m in mismatches if not m.tie],
-    }
+    out["float32"] = precision_figures(run32, divergences32, h.FLOAT32_TOLERANCES)
+    out["float32"]["tolerances"] = h.FLOAT32_TOLERANCES
+    out["float32"]["tie_margin"] = h.FLOAT32_TIE_MARGIN
+    out["float32"]["error_growth_open_loop"] = fg.error_growth(run32.open_loop, GROWTH_FIELDS)
+    out["float32"]["error_growth_one_step"] = fg.error_growth(run32.one_step, GROWTH_FIELDS)
     out["seconds"]["total"] = time.perf_counter() - t0
     out["machine"] = machine()
     out["command"] = "python -m parity_tests.report"
@@ -134,48 +137,72 @@ def _fmt(x: float) -> str:
     return "0" if x == 0 else f"{x:.1e}"
 
 
+def _divergence_lines(fig: dict) -> list[str]:
+    lines = []
+    for d in fig["divergences"]:
+        first, *rest = d["message"].splitlines()
+        kind = "excused: " if d["excused"] else "NOT EXCUSED: "
+        lines.append(f"- {kind}{first.strip()}" + "".join(f" {r.strip()}" for r in rest[:1]))
+    return lines or ["- none"]
+
+
 def markdown(fig: dict) -> str:
     f64, f32 = fig["float64"], fig["float32"]
-    m = fig["machine"]
-    sec = fig["seconds"]
+    m, sec, n = fig["machine"], fig["seconds"], fig["episodes"]
+    fields = tr.CONTINUOUS + ("reward", "obs")
+    within64, match64 = f64["episodes_within_tolerance"], f64["share_all_discrete_match"]
+    low, high = min(fig["coverage"]["cases"].values()), max(fig["coverage"]["cases"].values())
+    times = f"{low}" if low == high else f"{low}-{high}"
+
+    def unit(name):
+        return tr.UNITS.get(name, "reward" if name == "reward" else "normalised")
+
     lines = [
         SECTION,
         "",
         f"`python -m parity_tests.report` ({m['date']}; {m['cpu']}, {m['cores']} cores; jax "
-        f"{m['jax']}, highway-env {m['highway_env']}): {fig['episodes']} episodes, "
+        f"{m['jax']}, highway-env {m['highway_env']}): {n} episodes, "
         f"{fig['policy_steps']} policy steps (episodes of {fig['episode_length']['min']}-"
-        f"{fig['episode_length']['max']} steps), all ten (intent, trigger) cases, every episode "
-        "compared open loop (same Scenario, same actions, from `reset_to`) and one step at a "
-        "time (from the translated reference state). Every figure is in "
+        f"{fig['episode_length']['max']} steps), the ten (intent, trigger) cases "
+        f"{times} times each from the training distribution, each episode compared open loop "
+        "(same Scenario, same actions, from `reset_to`) and one policy step at a time (from "
+        "the translated reference state), every field at every policy step. All figures: "
         "`benchmarks/parity.json`.",
         "",
-        "Events in the set (episodes containing each): "
-        + ", ".join(f"{k} {v}" for k, v in fig["coverage"]["events"].items()) + ".",
+        "Episodes containing each event: "
+        + ", ".join(f"{k} {v}" for k, v in fig["coverage"]["events"].items())
+        + " (truncations: from a policy-step count started at 7-10, as AV 1's lowest speed, "
+        "20 m/s, otherwise ends every episode at x = 370 m before step 20).",
         "",
-        f"### float64: tolerance {f64['tolerance']:g} in every continuous field",
+        f"### float64 (tolerance {f64['tolerance']:g} in every continuous field)",
         "",
-        f"{f64['episodes_within_tolerance']} / {fig['episodes']} episodes within tolerance at "
-        f"every policy step; discrete mismatches: {f64['discrete_mismatches']['open_loop']} "
-        f"open loop, {f64['discrete_mismatches']['one_step']} one step.",
+        f"Within tolerance at every policy step: {within64['open loop']} / {n} episodes open "
+        f"loop, {within64['one step']} / {n} one step. Discrete fields identical in "
+        f"{100 * match64['open loop']:.1f} % (open loop) and {100 * match64['one step']:.1f} %"
+        " (one step) of the episodes. Divergences (located to their sub-step):",
         "",
-        "| field | unit | max error, open loop | max error, one step |",
-        "|---|---|---|---|",
+        *_divergence_lines(f64),
+        "",
+        "| field | unit | max error, open loop | one step | open loop, outside excused |",
+        "|---|---|---|---|---|",
     ]
-    for name in tr.CONTINUOUS + ("reward", "obs"):
-        unit = tr.UNITS.get(name, "reward" if name == "reward" else "normalised")
-        lines.append(f"| {name} | {unit} | {_fmt(f64['max_error']['open_loop'][name])} | "
-                     f"{_fmt(f64['max_error']['one_step'][name])} |")
+    for name in fields:
+        lines.append(f"| {name} | {unit(name)} | {_fmt(f64['max_error']['open_loop'][name])} | "
+                     f"{_fmt(f64['max_error']['one_step'][name])} | "
+                     f"{_fmt(f64['max_error_outside_excused_divergences']['open_loop'][name])} |")
     growth = f32["error_growth_open_loop"]
     lines += [
         "",
-        "### float32: measured",
+        "### float32 (measured; JAX in float32 against highway-env in float64)",
         "",
-        f"Share of episodes whose discrete fields all match at every policy step: "
-        f"{100 * f32['share_all_discrete_match']:.1f} %; counting AV 1's lane id at an exact "
-        f"lane boundary as a match (see below): "
-        f"{100 * f32['share_all_discrete_match_but_lane_boundary_ties']:.1f} %. "
-        f"Episodes within the float32 tolerances: {f32['episodes_within_tolerance']} / "
-        f"{fig['episodes']}.",
+        f"Episodes whose discrete fields all match at every policy step: "
+        f"{100 * f32['share_all_discrete_match']['open loop']:.1f} % open loop, "
+        f"{100 * f32['share_all_discrete_match']['one step']:.1f} % one step. Within the "
+        f"float32 tolerances at every policy step: "
+        f"{f32['episodes_within_tolerance']['open loop']} / {n} open loop, "
+        f"{f32['episodes_within_tolerance']['one step']} / {n} one step. Divergences:",
+        "",
+        *_divergence_lines(f32),
         "",
         "Error growth, open loop (median / max over the episodes reaching each policy step):",
         "",
@@ -189,40 +216,39 @@ def markdown(fig: dict) -> str:
         lines.append("| " + " | ".join(row) + " |")
     lines += [
         "",
-        "| field | float32 tolerance | max error, open loop | max error, one step |",
-        "|---|---|---|---|",
+        "| field | float32 tolerance | max error, open loop | one step | outside excused |",
+        "|---|---|---|---|---|",
     ]
-    for name in tr.CONTINUOUS + ("reward", "obs"):
-        lines.append(f"| {name} | {f32['tolerances'][name]:g} | "
+    for name in fields:
+        lines.append(f"| {name} ({unit(name)}) | {f32['tolerances'][name]:g} | "
                      f"{_fmt(f32['max_error']['open_loop'][name])} | "
-                     f"{_fmt(f32['max_error']['one_step'][name])} |")
-    ties = f32["lane_boundary_ties"]
+                     f"{_fmt(f32['max_error']['one_step'][name])} | "
+                     f"{_fmt(f32['max_error_outside_excused_divergences']['open_loop'][name])} |")
     lines += [
         "",
-        f"Discrete mismatches in float32: {len(f32['discrete_mismatches'])} open loop "
-        f"({ties['count']} lane-boundary ties), {len(f32['one_step_discrete_mismatches'])} one "
-        "step. " + ("Beyond the ties: " + "; ".join(f32["divergences_beyond_ties"]) + "."
-                    if f32["divergences_beyond_ties"] else "There are none beyond the ties."),
-        "The ties: " + "; ".join(f"{field} of vehicle {slot}, reference {a}, jax {b}"
-                                 for field, slot, a, b in ties["kinds"]) + ". " + TIE_NOTE,
+        TIE_NOTE,
         "",
         f"Time: reference {sec['reference']:.0f} s ({1000 * sec['reference_per_policy_step']:.0f}"
         f" ms per policy step), JAX float64 {sec['jax_float64_with_compile']:.0f} s and float32 "
-        f"{sec['jax_float32_with_compile']:.0f} s including compiles; {sec['total']:.0f} s in "
-        "all.",
+        f"{sec['jax_float32_with_compile']:.0f} s, compiles and located divergences included; "
+        f"{sec['total']:.0f} s in all.",
         "",
     ]
     return "\n".join(lines)
 
 
 TIE_NOTE = (
-    "AV 1 starts at x = 70 m at 20 m/s; when it keeps 20 m/s it is at x = 150 m, exactly where "
-    "the ramp j-k ends and the sine lane k-b begins, at the end of policy step 4. There both "
-    "lanes are at distance 0 in `get_closest_lane_index`, so the lane is decided by the last "
-    "bit of x: float64 gives x = 149.99999999999997 in both simulators (j-k); float32 rounds "
-    "to 150.00002 (k-b). One sub-step later both are on k-b. Nothing reads AV 1's lane there "
-    "(it is no highway lane for the reward, AV 1's own controllers use its target lane, and no "
-    "other vehicle's decision depends on AV 1's lane id), so no later field differs.")
+    "Excused divergences: at the located sub-step the reference's own decision is a tie "
+    "(`harness.reference_ties`: margin below 1e-9 m in float64, below the 1e-2 m position "
+    "tolerance in float32), and it is the episode's last policy step. Every one seen is the "
+    "same: AV 1 has crashed, and highway-env's impact has moved it by exactly its overlap, so "
+    "it sits touching the obstacle (or the car it hit) with a SAT margin of 0 to 1e-15 m "
+    "(such contacts are at ~40 % of the sub-steps after a crash); whether the next sub-step's "
+    "test reports an intersection is then decided by rounding: float32's in float32, and in "
+    "float64 the last bit of a heading (XLA's and numpy's tan / arctan differ by an ulp; seen "
+    "once in 210 episodes with an earlier placement of the cars). It changes only the "
+    "crashed AV 1's last displacement (5 cm at most seen) and what is read from it in that "
+    "step, after the crash that ends the episode.")
 
 
 def update_section(path: Path, text: str, heading: str = SECTION) -> None:
@@ -246,12 +272,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=FULL_EPISODES)
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "parity.json")
     parser.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "RESULTS.md")
+    parser.add_argument("--render-only", action="store_true",
+                        help="rewrite the RESULTS.md section from the existing JSON, no run")
     args = parser.parse_args(argv)
+    if args.render_only:
+        update_section(args.results, markdown(json.loads(args.json.read_text())))
+        print(f"rewrote the '{SECTION}' section of {args.results} from {args.json}")
+        return 0
     fig = run(args.episodes)
     text = markdown(fig)
     print(text)
-    ok = (not fig["missing"] and not fig["float64"]["divergences"]
-          and not fig["float32"]["divergences_beyond_ties"])
+    ok = (not fig["missing"] and not fig["float64"]["unexcused_divergences"]
+          and not fig["float32"]["unexcused_divergences"])
     if args.episodes < FULL_EPISODES:
         print(f"(a subset of {args.episodes} episodes: figures not written)")
     elif not ok:
