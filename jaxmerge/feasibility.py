@@ -7,23 +7,26 @@ Two questions, both answered with the highway-env reference (`jaxmerge.reference
     (intent, trigger) cases from jittered starts with AV 1 kept on the ramp (it takes SLOWER at
     every step, so it stays at its lowest target speed, 20 m/s, and never changes lane) and
     counts AV 2's collisions. Each run lasts the full `MAX_EPISODE_STEPS` = 20 policy steps and
-    is *not* cut when AV 1 hits the obstacle at x = 310 m (it does, at about step 12): 20 steps
+    is *not* cut when AV 1 hits the obstacle at x = 310 m (it does, around step 14): 20 steps
     is the longest an episode can last, so AV 2 must be safe over all of them. Only AV 2's crash
     flag counts; AV 1's crash on the obstacle is expected.
 
 (b) The intent matters. `plan_scores` scores a fixed set of open-loop receiver plans (AV 1's
     action at every policy step, decided before the episode starts) in each case, from the
-    nominal start: the score is the episode's cumulative reward. `intent_value` compares the
-    best plan of each case with the best single plan for all cases (weighted as training draws
-    them: intent uniform, then trigger uniform). The gap is the value, to an open-loop receiver,
-    of knowing the case; the plans' merge positions relative to AV 2 show *how* the intent
-    changes the best merge (SCENARIO.md: ahead of AV 2 when it slows down or leaves the lane,
-    behind it when it speeds up or stays).
+    nominal start: the score is the episode's cumulative reward. `intent_value` compares, for
+    a receiver told the intent (what sharing gives: the intent vector, not the trigger), the
+    best plan of each intent (mean score over its triggers) with the best single plan for all
+    intents, weighted as training draws them (intent uniform, then trigger uniform): the gap
+    is the value of the intent to an open-loop receiver. `case_value` does the same per case
+    (a receiver told the trigger too). `figure2_behaviour` checks *how* each case's best plan
+    merges against the paper's Figure 2: behind AV 2 under IDLE and FASTER, in front of it
+    under SLOWER, alongside AV 2 at the step it changes lane under LANE_LEFT.
 
 The plan set (`receiver_plans`): at each of the first `speed_steps` policy steps one of IDLE,
 FASTER, SLOWER; IDLE after; and at most one LANE_LEFT, at any step after the speed steps (the
-merge). Before it merges AV 1 only changes its own target speed, so this covers every speed
-profile AV 1 can choose during the approach and every merge time.
+merge). Before it merges AV 1 only changes its own target speed (20, 25 or 30 m/s), so this
+covers every early speed profile and every merge time; what it leaves out is speed changes
+after step `speed_steps`.
 
 Cost: one policy step of the reference is a few tens of ms, so `plan_scores` shares work
 between plans: plans with a common prefix share the simulation of that prefix (the env is
@@ -219,6 +222,7 @@ class Outcome:
         merge_step: the policy step of the merge (-1: AV 1 never merged).
         lead: AV 1's x minus AV 2's x (m) at the end of the merge step (nan: no merge);
             positive when AV 1 merged ahead of AV 2.
+        sender_step: the policy step at which AV 2 took its committed action (-1: none yet).
         sender_crashed: AV 2 crashed during the episode.
     """
 
@@ -227,7 +231,33 @@ class Outcome:
     crashed: bool
     merge_step: int
     lead: float
+    sender_step: int
     sender_crashed: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class _Running:
+    """An episode's figures so far (`Outcome` without the final state)."""
+
+    score: float = 0.0
+    merge_step: int = -1
+    lead: float = math.nan
+    sender_step: int = -1
+
+    def after(self, env: IntentMergeEnv, reward: float, info: dict) -> _Running:
+        merged = info["merge_step"] == env.policy_steps
+        fired = info["sender_action"] != IDLE
+        return _Running(
+            score=self.score + reward,
+            merge_step=env.policy_steps if merged else self.merge_step,
+            lead=float(env.vehicle.position[0] - env.sender.position[0]) if merged else self.lead,
+            sender_step=env.policy_steps if fired else self.sender_step)
+
+    def outcome(self, env: IntentMergeEnv) -> Outcome:
+        return Outcome(score=self.score, steps=env.policy_steps,
+                       crashed=bool(env.vehicle.crashed), merge_step=self.merge_step,
+                       lead=self.lead, sender_step=self.sender_step,
+                       sender_crashed=bool(env.sender.crashed))
 
 
 def _av1_key(env: IntentMergeEnv) -> tuple:
@@ -243,13 +273,15 @@ def plan_scores(scenario: sc.Scenario, plans: Sequence[Sequence[int]],
     """Every plan's `Outcome` in one start; equal to running each plan with `rollout`.
 
     Simulates the trie of plan prefixes depth-first, deep-copying the env where plans branch.
+    All plans must have the same length.
     """
     env = env or new_env()
     env.reset(options={"scenario": scenario})
     outcomes: list[Outcome | None] = [None] * len(plans)
+    horizon = len(plans[0])
 
-    def expand(env: IntentMergeEnv, members: list[int], depth: int, score: float,
-               merge: tuple[int, float]) -> None:
+    def expand(env: IntentMergeEnv, members: list[int], running: _Running) -> None:
+        depth = env.policy_steps
         groups: dict[int, list[int]] = {}
         for i in members:
             groups.setdefault(plans[i][depth], []).append(i)
@@ -264,23 +296,18 @@ def plan_scores(scenario: sc.Scenario, plans: Sequence[Sequence[int]],
             if key in children:
                 children[key][1].extend(groups[action])
                 continue
-            child_merge = merge
-            if info["merge_step"] == child.policy_steps:
-                child_merge = (child.policy_steps,
-                               float(child.vehicle.position[0] - child.sender.position[0]))
-            children[key] = [child, list(groups[action]), score + reward, child_merge,
-                             terminated or truncated or depth + 1 == len(plans[members[0]])]
-        for child, group, child_score, child_merge, done in children.values():
+            done = terminated or truncated or child.policy_steps == horizon
+            children[key] = [child, list(groups[action]), running.after(child, reward, info),
+                             done]
+        for child, group, child_running, done in children.values():
             if done:
-                outcome = Outcome(score=child_score, steps=child.policy_steps,
-                                  crashed=bool(child.vehicle.crashed), merge_step=child_merge[0],
-                                  lead=child_merge[1], sender_crashed=bool(child.sender.crashed))
+                outcome = child_running.outcome(child)
                 for i in group:
                     outcomes[i] = outcome
             else:
-                expand(child, group, depth + 1, child_score, child_merge)
+                expand(child, group, child_running)
 
-    expand(env, list(range(len(plans))), 0, 0.0, (-1, math.nan))
+    expand(env, list(range(len(plans))), _Running())
     return outcomes
 
 
@@ -289,113 +316,13 @@ def rollout(scenario: sc.Scenario, plan: Sequence[int],
     """One plan's `Outcome`, by running the episode plainly (the check on `plan_scores`)."""
     env = env or new_env()
     env.reset(options={"scenario": scenario})
-    score, merge = 0.0, (-1, math.nan)
+    running = _Running()
     for action in plan:
         _, reward, terminated, truncated, info = env.step(action)
-        score += reward
-        if info["merge_step"] == env.policy_steps:
-            merge = (env.policy_steps, float(env.vehicle.position[0] - env.sender.position[0]))
+        running = running.after(env, reward, info)
         if terminated or truncated:
             break
-    return Outcome(score=score, steps=env.policy_steps, crashed=bool(env.vehicle.crashed),
-                   merge_step=merge[0], lead=merge[1], sender_crashed=bool(env.sender.crashed))
-
-
-@dataclasses.dataclass(frozen=True)
-class IntentValue:
-    """Check (b)'s figures over a set of cases.
-
-    Attributes:
-        cases: the cases, in order.
-        weights: (n_cases,) each case's probability under training's draw.
-        scores: (n_cases, n_plans) cumulative reward of each plan in each case.
-        best: (n_cases,) index of each case's best plan (the first among equals).
-        common: index of the best single plan for all cases (highest weighted mean score).
-    """
-
-    cases: tuple[Case, ...]
-    weights: np.ndarray
-    scores: np.ndarray
-    best: np.ndarray
-    common: int
-
-    @property
-    def best_scores(self) -> np.ndarray:
-        """(n_cases,) each case's best score."""
-        return self.scores[np.arange(len(self.cases)), self.best]
-
-    @property
-    def common_scores(self) -> np.ndarray:
-        """(n_cases,) the best single plan's score in each case."""
-        return self.scores[:, self.common]
-
-    @property
-    def informed(self) -> float:
-        """Weighted mean of the per-case best scores: what knowing the case allows."""
-        return float(self.weights @ self.best_scores)
-
-    @property
-    def uninformed(self) -> float:
-        """Weighted mean score of the best single plan: the best without knowing the case."""
-        return float(self.weights @ self.common_scores)
-
-    @property
-    def value(self) -> float:
-        """informed - uninformed (>= 0): the value of knowing the case, in reward."""
-        return self.informed - self.uninformed
-
-    def regret(self) -> np.ndarray:
-        """(n_cases, n_cases): entry [i, j] is how much case j's best score exceeds the score
-        in case j of case i's best plan (0 on the diagonal); > 0 means case i's best plan is
-        not optimal in case j."""
-        best_in = self.best_scores[None, :]
-        return best_in - self.scores[:, self.best].T
-
-
-def intent_value(scores: np.ndarray, cases: Sequence[Case] = sc.CASES) -> IntentValue:
-    """Check (b)'s figures from a (n_cases, n_plans) score table."""
-    scores = np.asarray(scores, dtype=np.float64)
-    weights = case_weights(cases)
-    return IntentValue(cases=tuple(cases), weights=weights, scores=scores,
-                       best=np.argmax(scores, axis=1), common=int(np.argmax(weights @ scores)))
-
-
-def min_cross_intent_regret(value: IntentValue) -> float:
-    """The smallest loss (reward) from running one case's best plan in a case of another intent.
-
-    Positive means no plan is best for cases of two different intents: the best plan differs
-    between intents.
-    """
-    intents = np.array([intent for intent, _ in value.cases])
-    other = intents[:, None] != intents[None, :]
-    return float(value.regret()[other].min())
-
-
-def intent_pair_regrets(value: IntentValue) -> dict[tuple[str, str], float]:
-    """For each pair of intents, the smallest loss from running a best plan of a case of one in
-    a case of the other (both ways); positive means their best plans differ."""
-    intents = [intent for intent, _ in value.cases]
-    names = list(dict.fromkeys(intents))
-    regret = value.regret()
-    pairs = {}
-    for a, first in enumerate(names):
-        for second in names[a + 1:]:
-            rows = [i for i, intent in enumerate(intents) if intent == first]
-            cols = [j for j, intent in enumerate(intents) if intent == second]
-            pairs[(first, second)] = float(min(regret[np.ix_(rows, cols)].min(),
-                                               regret[np.ix_(cols, rows)].min()))
-    return pairs
-
-
-# SCENARIO.md, constraint 2 (after the paper's Figure 2): AV 1's best merge is ahead of AV 2
-# (+1) when AV 2 slows down or leaves the lane, behind it (-1) when it speeds up or stays.
-MERGE_SIDE = {"IDLE": -1, "LANE_LEFT": +1, "FASTER": -1, "SLOWER": +1}
-
-
-def merge_sides_ok(cases: Sequence[Case], leads: Sequence[float]) -> bool:
-    """Whether each lead (AV 1's x - AV 2's x at the merge, m) has its intent's `MERGE_SIDE`."""
-    return all(np.sign(lead) == MERGE_SIDE[intent]
-               for (intent, _), lead in zip(cases, leads, strict=True))
+    return running.outcome(env)
 
 
 def score_table(placement: Placement, plans: Sequence[Sequence[int]],
@@ -403,3 +330,113 @@ def score_table(placement: Placement, plans: Sequence[Sequence[int]],
     """Each case's plan outcomes from the nominal start of `placement`: [case][plan]."""
     env = new_env()
     return [plan_scores(placement.nominal(*case), plans, env) for case in cases]
+
+
+@dataclasses.dataclass(frozen=True)
+class IntentValue:
+    """Check (b)'s figures: how much a receiver that knows the group (the case, or only the
+    intent: what sharing tells) gains over the best single plan for all groups.
+
+    Attributes:
+        labels: the groups: case names (`case_name`) or intent names.
+        weights: (n_groups,) each group's probability under training's draw.
+        scores: (n_groups, n_plans) each plan's score in each group (for an intent, the mean
+            over its triggers, which training draws uniformly).
+        best: (n_groups,) index of each group's best plan (the first among equals).
+        common: index of the best single plan for all groups (highest weighted mean score).
+    """
+
+    labels: tuple[str, ...]
+    weights: np.ndarray
+    scores: np.ndarray
+    best: np.ndarray
+    common: int
+
+    @property
+    def best_scores(self) -> np.ndarray:
+        """(n_groups,) each group's best score."""
+        return self.scores[np.arange(len(self.labels)), self.best]
+
+    @property
+    def common_scores(self) -> np.ndarray:
+        """(n_groups,) the best single plan's score in each group."""
+        return self.scores[:, self.common]
+
+    @property
+    def informed(self) -> float:
+        """Weighted mean of the per-group best scores: what knowing the group allows."""
+        return float(self.weights @ self.best_scores)
+
+    @property
+    def uninformed(self) -> float:
+        """Weighted mean score of the best single plan: the best without knowing the group."""
+        return float(self.weights @ self.common_scores)
+
+    @property
+    def value(self) -> float:
+        """informed - uninformed (>= 0): the value of knowing the group, in reward."""
+        return self.informed - self.uninformed
+
+    def regret(self) -> np.ndarray:
+        """(n_groups, n_groups): entry [i, j] is how much group j's best score exceeds the
+        score in group j of group i's best plan (0 on the diagonal); > 0 means group i's best
+        plan is not optimal in group j."""
+        return self.best_scores[None, :] - self.scores[:, self.best].T
+
+    def pair_regrets(self) -> dict[tuple[str, str], float]:
+        """For each pair of groups, the smaller of the two ways' `regret`: positive means
+        neither group's best plan is optimal in the other (their best plans differ)."""
+        regret = self.regret()
+        n = len(self.labels)
+        return {(self.labels[i], self.labels[j]): float(min(regret[i, j], regret[j, i]))
+                for i in range(n) for j in range(i + 1, n)}
+
+
+def case_value(scores: np.ndarray, cases: Sequence[Case] = sc.CASES) -> IntentValue:
+    """Check (b)'s figures per case, from a (n_cases, n_plans) score table."""
+    scores = np.asarray(scores, dtype=np.float64)
+    weights = case_weights(cases)
+    return IntentValue(labels=tuple(case_name(c) for c in cases), weights=weights,
+                       scores=scores, best=np.argmax(scores, axis=1),
+                       common=int(np.argmax(weights @ scores)))
+
+
+def intent_value(scores: np.ndarray, cases: Sequence[Case] = sc.CASES) -> IntentValue:
+    """Check (b)'s figures per intent (its cases' mean score), from a (n_cases, n_plans) score
+    table: what a receiver that is told the intent, not the trigger, can do."""
+    scores = np.asarray(scores, dtype=np.float64)
+    case_w = case_weights(cases)
+    intents = tuple(dict.fromkeys(intent for intent, _ in cases))
+    rows = [[c for c, (intent, _) in enumerate(cases) if intent == name] for name in intents]
+    grouped = np.stack([scores[r].mean(axis=0) for r in rows])
+    weights = np.array([case_w[r].sum() for r in rows])
+    return IntentValue(labels=intents, weights=weights, scores=grouped,
+                       best=np.argmax(grouped, axis=1), common=int(np.argmax(weights @ grouped)))
+
+
+def min_cross_intent_regret(value: IntentValue, cases: Sequence[Case]) -> float:
+    """For a per-case `IntentValue`: the smallest loss from running one case's best plan in a
+    case of another intent. Positive means no plan is best for cases of two intents."""
+    intents = np.array([intent for intent, _ in cases])
+    other = intents[:, None] != intents[None, :]
+    return float(value.regret()[other].min())
+
+
+# "Alongside AV 2" for LANE_LEFT's merge: centres within two vehicle lengths (m). The merges
+# measured are 3.7-6.3 m from AV 2; a merge 30 m behind it is not into the space it leaves.
+ALONGSIDE = 2 * 5.0
+
+
+def figure2_behaviour(case: Case, outcome: Outcome) -> bool:
+    """Whether a case's best plan merges as the paper's Figure 2 describes the trained AV 1:
+    IDLE: behind AV 2; FASTER: behind it (late in the zone); SLOWER: in front of it; LANE_LEFT:
+    at the policy step at which AV 2 changes lane, alongside it (into the space it leaves).
+    AV 1 must merge without crashing."""
+    intent, _ = case
+    if outcome.crashed or outcome.merge_step < 0:
+        return False
+    if intent in ("IDLE", "FASTER"):
+        return outcome.lead < 0
+    if intent == "SLOWER":
+        return outcome.lead > 0
+    return outcome.merge_step == outcome.sender_step and abs(outcome.lead) < ALONGSIDE

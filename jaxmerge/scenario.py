@@ -137,8 +137,9 @@ AV2_TARGET_SPEEDS = (20.0, 25.0, 30.0, 35.0, 40.0)  # m/s (decision: FASTER from
 # the project's decision, found by `scripts/search_placements.py` under SCENARIO.md's constraints
 # (a coarse greedy search from the provisional placement: AV 1 at 70 m, human 3 at 120 m):
 # - AV 1 at s = 45 m (grid 35-55 m): with it AV 1 at full speed reaches the merge zone level
-#   with AV 2, so its best merge is behind AV 2 under IDLE / FASTER and ahead under SLOWER /
-#   LANE_LEFT (at 50 m it already fits ahead of an IDLE AV 2; at 70 m, ahead under every intent).
+#   with AV 2, so its best merge is behind AV 2 under IDLE / FASTER, in front under SLOWER, and
+#   alongside AV 2 at its lane change under LANE_LEFT, as the paper's Figure 2 describes (at
+#   50 m it already fits ahead of an IDLE AV 2; at 70 m it merges ahead under every intent).
 # - human 3 (lane 1, ahead of AV 2) moved 120 -> 145 m: from 120 m, AV 2 at 35 m/s after FASTER
 #   rear-ends it near step 19 when it starts 5 m nearer and 1 m/s slower.
 # The figures: README "The scenario" (`scripts/feasibility.py`, checked by tests/test_feasibility).
@@ -239,7 +240,7 @@ class Scenario:
         for slot, lane in enumerate(self.lanes):
             # int() alone would turn a lane id of 1.5 into 1 without a word.
             if isinstance(lane, bool) or not isinstance(lane, int | np.integer | float) or (
-                    int(lane) != lane):
+                    not float(lane).is_integer()):
                 raise ValueError(f"vehicle {slot}: lane id {lane!r} is not an integer")
         object.__setattr__(self, "lanes", tuple(int(lane) for lane in self.lanes))
         object.__setattr__(self, "longitudinal", tuple(float(s) for s in self.longitudinal))

@@ -13,10 +13,11 @@ coarse and uses cheap stand-ins for the checks:
   does not depend on AV 1's start (AV 1 stays on the ramp), so it is run once per humans.
 - (b) on the four middle-trigger cases only (IDLE, LANE_LEFT@250, FASTER@220, SLOWER@190),
   with plans of `--speed-steps` speed actions. A candidate counts only if it passes the
-  screen, no best plan crashes and every best plan merges on Figure 2's side of AV 2
-  (`merge_sides_ok`); among those, the most pairs of intents whose best plans differ
-  (`intent_pair_regrets` > 0, out of 6) wins, then the larger `IntentValue.value` (the reward
-  an open-loop receiver gains, in expectation over the cases, by knowing the case).
+  screen and every best plan merges as the paper's Figure 2 describes (`figure2_behaviour`:
+  behind AV 2 under IDLE and FASTER, in front under SLOWER, alongside AV 2 at its lane change
+  under LANE_LEFT, no crash); among those, the most pairs of intents whose best plans differ
+  (`IntentValue.pair_regrets` > 0, out of 6) wins, then the larger `IntentValue.value` (the
+  reward an open-loop receiver gains, in expectation over the intents, by knowing the intent).
 
 Stages, each a greedy step over one-human moves (s +-25 m, or the other lane):
 1. humans: the move with the fewest screen failures, until none fail (AV 1 does not matter);
@@ -26,6 +27,16 @@ Stages, each a greedy step over one-human moves (s +-25 m, or the other lane):
 Every evaluated candidate is printed as one JSON line. The result is written into
 `jaxmerge/scenario.py` by hand (with a comment), then verified with the full 200 starts by
 `scripts/feasibility.py`.
+
+The run behind `scenario.py` (provisional start: AV 1 at 70 m, humans (0, 70, 30), (0, 5, 29),
+(1, 120, 30), (1, 5, 28)): stage 1 moved human 3 to 145 m (at 120 m, AV 2 at 35 m/s after
+FASTER@190 / @220 rear-ends it in the (-5 m, -1 m/s) corner); stage 2 found 5 of 6 intent
+pairs with different best plans at 35, 40, 45 m (value 0.18, 0.22, 0.29) and IDLE's best
+merge ahead of AV 2 at 50 and 55 m: 45 m; no human move changed any best plan, so stage 3
+stopped. LANE_LEFT@250 and SLOWER@190 share
+their best plan (FASTER@1 FASTER@2 LANE_LEFT@9) at every AV 1 start tried. (That run tested
+the merge side of LANE_LEFT as "ahead of AV 2" instead of "alongside at AV 2's lane change";
+both hold, and the choice is the same.)
 
     python scripts/search_placements.py            # about an hour on the shared machine
 """
@@ -93,19 +104,22 @@ class Search:
         else:
             plans = self.plans
             table = fz.score_table(placement, plans, SEARCH_CASES)
+            # One case per intent: per intent and per case are the same here.
             value = fz.intent_value(np.array([[o.score for o in row] for row in table]),
                                     SEARCH_CASES)
             best = [table[c][b] for c, b in enumerate(value.best)]
-            pairs = fz.intent_pair_regrets(value)
-            sides_ok = fz.merge_sides_ok(SEARCH_CASES, [o.lead for o in best])
+            pairs = value.pair_regrets()
+            figure2 = all(fz.figure2_behaviour(c, o) for c, o in zip(SEARCH_CASES, best,
+                                                                     strict=True))
             record.update(
                 value=value.value, informed=value.informed, uninformed=value.uninformed,
-                best={fz.case_name(c): [fz.describe_plan(plans[b], o.steps), o.score, o.lead]
+                best={fz.case_name(c): [fz.describe_plan(plans[b], o.steps), o.score, o.lead,
+                                        o.merge_step, o.sender_step]
                       for c, b, o in zip(SEARCH_CASES, value.best, best, strict=True)},
                 common=fz.describe_plan(plans[value.common]),
                 pair_regrets={"/".join(k): v for k, v in pairs.items()},
-                distinct_pairs=sum(v > 0 for v in pairs.values()), sides_ok=sides_ok,
-                feasible=bool(sides_ok and not any(o.crashed for o in best)),
+                distinct_pairs=sum(v > 0 for v in pairs.values()), figure2=figure2,
+                feasible=figure2,
             )
             record["seconds"] = round(time.time() - start, 1)
             print(json.dumps(record), flush=True)

@@ -319,7 +319,8 @@ def test_rgb_array_render_shows_past_trajectories():
     assert isinstance(with_trails, np.ndarray) and with_trails.dtype == np.uint8
     assert with_trails.shape == (200, 1200, 3)  # (screen_height, screen_width, RGB)
     assert with_trails.std() > 0  # not a blank frame
-    # Same scene, same vehicles: the only difference is the drawn past trajectories.
+    # Same scene, same vehicles: the only difference is the drawn past trajectories (measured:
+    # ~1,800 pixels differ after 3 policy steps; 100 is far above a stray pixel or two).
     assert (with_trails != without).any(axis=-1).sum() > 100
 
 

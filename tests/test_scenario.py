@@ -142,6 +142,8 @@ def test_sample_refuses_a_trigger_without_its_intent():
     (4, 9, 10.0, "lane id 9 is not one of 0..8"),
     (5, -1, 10.0, "lane id -1"),
     (1, 1.5, 10.0, "lane id 1.5 is not an integer"),
+    (1, math.nan, 10.0, "lane id nan is not an integer"),
+    (1, "1", 10.0, "lane id '1' is not an integer"),
 ])
 def test_vehicle_off_its_lane_is_refused(slot, lane, s, message):
     fields = nominal_fields()
