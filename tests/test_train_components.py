@@ -183,12 +183,20 @@ def test_config_is_frozen_hashable_and_round_trips():
         DQNConfig.from_dict({**c.to_dict(), "lr": 1.0})
 
 
-def test_fast_preset_scales_data_not_updates_with_n_envs():
-    a, b = presets.fast(16), presets.fast(256)
-    assert a.num_iterations == b.num_iterations == presets.FAST_ITERATIONS
-    assert a.num_updates == b.num_updates
-    assert a.target_every == b.target_every == presets.FAST_TARGET_EVERY
-    assert b.buffer_rows == a.buffer_rows == presets.FAST_BUFFER_ROWS
+def test_fast_preset_keeps_updates_and_target_rhythm_across_n_envs():
+    small, ref, big = presets.fast(4), presets.fast(presets.FAST_N_ENVS), presets.fast(4096)
+    assert small.num_iterations == ref.num_iterations == presets.FAST_ITERATIONS
+    assert small.num_updates == ref.num_updates
+    assert ref.gradient_steps == presets.FAST_GRADIENT_STEPS
+    assert ref.target_every == presets.FAST_TARGET_EVERY
+    assert ref.batch_size == big.batch_size == presets.FAST_BATCH_SIZE
+    # 4096 envs: fewer, fatter iterations; about the same updates; the target copied once per
+    # iteration (SB3 copies at most once per env step).
+    assert big.num_iterations == presets.FAST_MIN_ITERATIONS
+    assert big.total_steps >= ref.total_steps
+    assert abs(big.num_updates - ref.num_updates) <= 0.05 * ref.num_updates
+    assert big.target_every == 1
+    assert big.buffer_rows == presets.FAST_MIN_BUFFER_ROWS
 
 
 @pytest.mark.parametrize("bad", [dict(batch_size=0), dict(gamma=1.5), dict(n_envs=0),

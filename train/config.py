@@ -119,6 +119,12 @@ class DQNConfig:
         return sum(self.gradient_steps for t in range(first, self.num_iterations)
                    if (t + 1) % self.train_freq == 0)
 
+    def static_key(self) -> tuple:
+        """The fields that fix the compiled program's shapes; configs equal here share one
+        program (the others are traced inputs, `train.trainer.Hyper`)."""
+        return (self.hidden_sizes, self.n_envs, self.batch_size, self.buffer_rows,
+                self.gradient_steps)
+
     # ---------------------------------------------------------------- (de)serialisation
     def replace(self, **changes: Any) -> DQNConfig:
         """A copy with some fields changed (marked "custom" unless `preset` is given)."""
@@ -159,37 +165,57 @@ def paper() -> DQNConfig:
     return DQNConfig(preset="paper")
 
 
-# The fast preset is written per iteration, so that `--n-envs` changes how much data each
-# iteration collects but not the number, size or timing of the updates. How these numbers were
-# chosen is in train/README.md ("Tuning the fast preset").
-FAST_ITERATIONS = 400  # iterations of the loop
-FAST_WARMUP_ITERATIONS = 10  # iterations of uniformly random actions before the first update
-FAST_BUFFER_ROWS = 100  # iterations of data held in the replay buffer
-FAST_TARGET_EVERY = 4  # iterations between target copies
-FAST_BATCH_SIZE = 256
-FAST_GRADIENT_STEPS = 2  # per iteration
-FAST_LEARNING_RATE = 5e-4
-FAST_EXPLORATION_FRACTION = 0.25
-FAST_N_ENVS = 64
+# The fast preset, at its reference scale of FAST_N_ENVS envs per run, in iterations (one
+# iteration steps every env once). How these numbers were chosen: train/README.md, "Tuning the
+# fast preset" (`python -m train.tune_fast`).
+FAST_N_ENVS = 16  # envs per run
+FAST_ITERATIONS = 3000  # iterations of the loop
+FAST_WARMUP_ITERATIONS = 60  # iterations of random actions before the first update
+FAST_BUFFER_ROWS = 1000  # iterations of data in the replay buffer (16,000 transitions)
+FAST_TARGET_EVERY = 12  # iterations between target copies (48 updates)
+FAST_BATCH_SIZE = 32
+FAST_GRADIENT_STEPS = 4  # updates per iteration
+FAST_LEARNING_RATE = 1e-3
+FAST_EXPLORATION_FRACTION = 0.1
+# With more envs per run, iterations are fewer (the env steps stay FAST_ITERATIONS *
+# FAST_N_ENVS) but never below FAST_MIN_ITERATIONS, and the updates per iteration grow so that
+# the number of updates stays; the target is copied after the same number of updates, or once
+# per iteration when an iteration holds more updates than that (SB3 copies in `_on_step`, once
+# per env step at most). The buffer keeps at least FAST_MIN_BUFFER_ROWS iterations of data, so
+# that it mixes several past policies.
+FAST_MIN_ITERATIONS = 100
+FAST_MIN_BUFFER_ROWS = 25
 
 
 def fast(n_envs: int = FAST_N_ENVS) -> DQNConfig:
-    """Many envs, few large-batch updates: the default when more than one env runs.
+    """Parallel envs, 4 updates per iteration, 3.4x fewer updates than the paper: the default
+    when n_envs > 1.
+
+    At `n_envs` <= FAST_N_ENVS: FAST_ITERATIONS iterations of the constants above. Above it,
+    the same env steps and updates over fewer iterations (at least FAST_MIN_ITERATIONS); e.g.
+    4096 envs run 100 iterations of 119 updates each, the target copied every iteration.
 
     Args:
-        n_envs: parallel envs; the budget is `FAST_ITERATIONS * n_envs` transitions.
+        n_envs: parallel envs per run.
     """
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    scale = max(1.0, n_envs / FAST_N_ENVS)  # env steps per iteration, relative
+    iterations = max(FAST_MIN_ITERATIONS, round(FAST_ITERATIONS / scale))
+    warmup = max(1, round(FAST_WARMUP_ITERATIONS / scale))
+    updates = (FAST_ITERATIONS - FAST_WARMUP_ITERATIONS) * FAST_GRADIENT_STEPS
+    gradient_steps = max(1, math.ceil(updates / (iterations - warmup)))
+    target_every = max(1, round(FAST_TARGET_EVERY * FAST_GRADIENT_STEPS / gradient_steps))
+    rows = max(FAST_MIN_BUFFER_ROWS if scale > 1 else 1, round(FAST_BUFFER_ROWS / scale))
     return DQNConfig(
         learning_rate=FAST_LEARNING_RATE,
-        buffer_size=FAST_BUFFER_ROWS * n_envs,
-        learning_starts=FAST_WARMUP_ITERATIONS * n_envs,
+        buffer_size=rows * n_envs,
+        learning_starts=warmup * n_envs,
         batch_size=FAST_BATCH_SIZE,
         train_freq=1,
-        gradient_steps=FAST_GRADIENT_STEPS,
-        target_update_interval=FAST_TARGET_EVERY * n_envs,
-        total_steps=FAST_ITERATIONS * n_envs,
+        gradient_steps=gradient_steps,
+        target_update_interval=target_every * n_envs,
+        total_steps=iterations * n_envs,
         n_envs=n_envs,
         exploration_fraction=FAST_EXPLORATION_FRACTION,
         preset="fast",

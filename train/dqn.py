@@ -70,12 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--preset", choices=presets.PRESETS, default=None,
                         help="hyperparameters: 'paper' (the paper's SB3 DQN, one env) or "
-                             "'fast' (many envs, large batches); default: fast when --n-envs "
-                             "> 1, else paper")
+                             "'fast' (parallel envs, 4 updates per iteration, 3.3x fewer "
+                             "updates; see train/README.md); default: fast when --n-envs > 1, "
+                             "else paper")
     parser.add_argument("--n-envs", type=_positive, default=None,
                         help="parallel envs per run (default: the preset's: paper 1, fast "
-                             f"{presets.FAST_N_ENVS}); the fast preset's budget is "
-                             f"{presets.FAST_ITERATIONS} iterations of n-envs steps")
+                             f"{presets.FAST_N_ENVS}); above {presets.FAST_N_ENVS} the fast "
+                             "preset keeps its env steps and updates over fewer iterations "
+                             f"(at least {presets.FAST_MIN_ITERATIONS})")
     parser.add_argument("--seeds", type=parse_seeds, default=(0,),
                         help="a count (5: seeds 0-4), a list (0,3,7) or a range (10-14)")
     parser.add_argument("--sharing", choices=sorted(SHARING_CHOICES), default="both",

@@ -134,6 +134,13 @@ class Evaluator:
                                           self._step_keys)
 
         self._run = jax.jit(jax.vmap(one_run))
+        self._compiled = None
+
+    def compile(self, params, env_params) -> Evaluator:
+        """Compile ahead of time for these shapes (arrays or `jax.ShapeDtypeStruct`s); safe to
+        call from a thread while the training loop compiles in another."""
+        self._compiled = self._run.lower(params, env_params).compile()
+        return self
 
     def __call__(self, params, env_params):
         """(a) and (b) on R runs: params and env_params with leaves (R, ...).
@@ -145,7 +152,10 @@ class Evaluator:
                 `env.reset_case` with jitter, the same starts for every run; None if
                 `num_starts` is 0.
         """
-        nominal, jittered = self._run(params, env_params)
+        # On the default device: host copies, whatever the training's sharding was.
+        params, env_params = jax.device_get((params, env_params))
+        run = self._compiled if self._compiled is not None else self._run
+        nominal, jittered = run(params, env_params)
         nominal = {k: np.asarray(v) for k, v in nominal.items()}
         if jittered is not None:
             num_cases, n = len(sc.CASES), self.config.num_starts
@@ -155,7 +165,8 @@ class Evaluator:
 
 
 def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_EPISODE_STEPS,
-                       progress: Callable[[str], None] | None = None) -> dict[str, np.ndarray]:
+                       progress: Callable[[str], None] | None = None,
+                       cases: int = len(sc.CASES)) -> dict[str, np.ndarray]:
     """(c) the nominal episodes in highway-env, greedy on its observations.
 
     The Q-network is evaluated in numpy (`train.networks.numpy_q_values`), on the host beside
@@ -164,22 +175,23 @@ def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_
     Args:
         params: `QNetwork` parameters, leaves (R, ...).
         sharing: (R,) each run's scenario.
+        cases: evaluate the first `cases` of `CASES` only.
 
-    Returns {"return", "length", "crashed", "merged": (R, 10), "actions": (R, 10, max_steps)}.
+    Returns {"return", "length", "crashed", "merged": (R, C), "actions": (R, C, max_steps)}.
     """
     from jaxmerge.reference import IntentMergeEnv
 
     params = jax.device_get(params)
     num_runs = len(sharing)
-    out = {"return": np.zeros((num_runs, len(sc.CASES)), np.float64),
-           "length": np.zeros((num_runs, len(sc.CASES)), np.int32),
-           "crashed": np.zeros((num_runs, len(sc.CASES)), bool),
-           "merged": np.zeros((num_runs, len(sc.CASES)), bool),
-           "actions": np.full((num_runs, len(sc.CASES), max_steps), -1, np.int32)}
+    case_list = sc.CASES[:cases]
+    shape = (num_runs, len(case_list))
+    out = {"return": np.zeros(shape, np.float64), "length": np.zeros(shape, np.int32),
+           "crashed": np.zeros(shape, bool), "merged": np.zeros(shape, bool),
+           "actions": np.full((*shape, max_steps), -1, np.int32)}
     env = IntentMergeEnv()
     for r in range(num_runs):
         run_params = jax.tree.map(lambda x, r=r: np.asarray(x[r]), params)
-        for c, (intent, trigger) in enumerate(sc.CASES):
+        for c, (intent, trigger) in enumerate(case_list):
             scenario = sc.Scenario.nominal(intent, trigger, bool(sharing[r]))
             obs, _ = env.reset(options={"scenario": scenario})
             for t in range(max_steps):
@@ -259,7 +271,8 @@ def summarise(runs: Sequence[dict[str, Any]], nominal: dict, jittered: dict | No
 
 def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[str, Any]],
              config: EvalConfig = EvalConfig(),
-             progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[str], None] | None = None,
+             evaluator: Evaluator | None = None) -> dict[str, Any]:
     """All three evaluations of R runs; a JSON-ready dict (`eval.json`).
 
     Args:
@@ -270,9 +283,10 @@ def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[st
         runs: R dicts with at least "sharing" (and "seed").
         config: the evaluation settings.
         progress: called with a line of text now and then.
+        evaluator: an `Evaluator` for `config` (e.g. compiled ahead of time); default: new.
     """
     say = progress or (lambda _: None)
-    evaluator = Evaluator(env, apply_fn, config)
+    evaluator = evaluator or Evaluator(env, apply_fn, config)
     sharing = [bool(run["sharing"]) for run in runs]
     timing: dict[str, float] = {}
 

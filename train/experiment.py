@@ -26,6 +26,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +36,10 @@ import numpy as np
 
 from train.checkpoint import save_checkpoint
 from train.config import DQNConfig
-from train.evaluation import CASE_LABELS, EvalConfig, evaluate
+from train.evaluation import CASE_LABELS, EvalConfig, Evaluator, evaluate
 from train.plots import learning_curves
 from train.sharding import describe, make_mesh
-from train.trainer import METRIC_NAMES, Trainer, stack_trees
+from train.trainer import METRIC_NAMES, BatchedTrainer, Hyper, Trainer, stack_trees
 
 CSV_COLUMNS = ("run", "seed", "sharing", "iteration", "env_steps", "episodes", "mean_return",
                "crash_rate", "merge_rate", "mean_length", "loss", "q_mean", "epsilon",
@@ -56,6 +57,7 @@ class ExperimentConfig:
         evaluation: the evaluation's settings; None skips the evaluation.
         progress_reports: about how many chunks the run is cut into.
         curve_points: about how many points per run `metrics.csv` holds.
+        parallel_compile: compile the evaluation in a thread beside the training loop.
     """
 
     dqn: DQNConfig
@@ -65,6 +67,7 @@ class ExperimentConfig:
     evaluation: EvalConfig | None = EvalConfig()
     progress_reports: int = 20
     curve_points: int = 100
+    parallel_compile: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
@@ -179,13 +182,59 @@ def _recent(metrics: dict[str, np.ndarray], mask: np.ndarray) -> tuple[float, fl
             float(metrics["crashes"][mask].sum() / episodes))
 
 
+@dataclasses.dataclass
+class _Programs:
+    trainer: Trainer
+    batched: BatchedTrainer
+    chunks: dict[int, Callable]  # chunk length -> compiled chunk
+
+
+# Compiled programs, kept for the process: experiments whose configs share `static_key()`
+# (e.g. a sweep over learning rates, or tests) compile once.
+_PROGRAMS: dict[tuple, _Programs] = {}
+_EVALUATORS: dict[tuple, tuple[Evaluator, Future]] = {}
+
+
+def _env_id(env) -> str:
+    return f"{type(env).__module__}.{type(env).__qualname__}"
+
+
+def _programs(config: DQNConfig, env, mesh, num_runs: int) -> _Programs:
+    key = (config.static_key(), _env_id(env), num_runs,
+           None if mesh is None else (mesh.shape_tuple, tuple(d.id for d in mesh.devices.flat)))
+    if key not in _PROGRAMS:
+        trainer = Trainer(config, env, mesh=mesh)
+        _PROGRAMS[key] = _Programs(trainer, trainer.batched(), {})
+    return _PROGRAMS[key]
+
+
+def _evaluator(env, trainer: Trainer, config: EvalConfig, keys, env_params,
+               parallel: bool) -> tuple[Evaluator, Future]:
+    """An `Evaluator` for these runs, compiling (in a thread if `parallel`) or compiled."""
+    key = (_env_id(env), trainer.config.hidden_sizes, config, keys.shape[0])
+    if key not in _EVALUATORS:
+        evaluator = Evaluator(env, trainer.apply, config)
+        params_shape = jax.eval_shape(lambda k, p: jax.vmap(trainer.init)(k, p).params, keys,
+                                      env_params)
+        env_params_shape = jax.eval_shape(lambda p: p, env_params)
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile-eval")
+        future = pool.submit(evaluator.compile, params_shape, env_params_shape)
+        pool.shutdown(wait=not parallel)
+        _EVALUATORS[key] = (evaluator, future)
+    return _EVALUATORS[key]
+
+
 def env_source_hash(env) -> str | None:
-    """sha256 of the env's package sources (e.g. jaxmerge/*.py): ties results to a scenario."""
-    module = sys.modules.get(type(env).__module__.split(".")[0])
-    if module is None or getattr(module, "__file__", None) is None:
+    """sha256 of the sources of the env package's modules imported so far (e.g. jaxmerge.env,
+    .scenario, .reference ...): ties results to a version of the scenario."""
+    package = type(env).__module__.split(".")[0]
+    paths = sorted({Path(m.__file__) for name, m in list(sys.modules.items())
+                    if (name == package or name.startswith(package + "."))
+                    and getattr(m, "__file__", None)})
+    if not paths:
         return None
     digest = hashlib.sha256()
-    for path in sorted(Path(module.__file__).parent.glob("*.py")):
+    for path in paths:
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()
 
@@ -204,8 +253,9 @@ def run_experiment(exp: ExperimentConfig, env=None,
 
         env = jaxmerge.IntentMerge()
     mesh = make_mesh(num_runs, c.n_envs)
-    trainer = Trainer(c, env, mesh=mesh)
-    batched = trainer.batched()
+    programs = _programs(c, env, mesh, num_runs)
+    trainer, batched = programs.trainer, programs.batched
+    hyper = Hyper.of(c)
 
     _write_json(out / "config.json", {
         "dqn": c.to_dict(),
@@ -258,21 +308,30 @@ def run_experiment(exp: ExperimentConfig, env=None,
         line += f" | eps {float(metrics['epsilon'][0, -1]):.3f}"
         log(line)
 
+    # The evaluation compiles in a thread while the training loop compiles here (XLA compiles
+    # one program on one core; this machine has two).
+    evaluator, eval_compile = None, None
+    if exp.evaluation is not None:
+        evaluator, eval_compile = _evaluator(env, trainer, exp.evaluation, keys, env_params,
+                                             exp.parallel_compile)
+    compiled = programs.chunks
     try:
-        log(f"compiling the training loop (init and one chunk of {length} iterations) ...")
+        log(f"compiling the training loop (init and one chunk of {length} iterations)"
+            f"{' and the evaluation' if evaluator is not None else ''} ...")
         start = time.perf_counter()
         state = jax.block_until_ready(batched.init(keys, env_params))
-        compiled = {length: batched.lower_run(state, length, env_params).compile()}
+        if length not in compiled:
+            compiled[length] = batched.compile_run(state, length, env_params)
         timing["compile_s"] = time.perf_counter() - start
         log(f"compiled in {timing['compile_s']:.1f} s")
         train_start = time.perf_counter()
         for t0, size in chunks:
             if size not in compiled:
                 start = time.perf_counter()
-                compiled[size] = batched.lower_run(state, size, env_params).compile()
+                compiled[size] = batched.compile_run(state, size, env_params)
                 timing["compile_s"] += time.perf_counter() - start
             chunk_start = time.perf_counter()
-            state, metrics = compiled[size](state, jnp.int32(t0), env_params)
+            state, metrics = compiled[size](state, t0, env_params, hyper)
             pending = (t0, size, metrics)
             record(*pending)
     except KeyboardInterrupt:
@@ -316,8 +375,10 @@ def run_experiment(exp: ExperimentConfig, env=None,
         if exp.evaluation is not None:
             try:
                 start = time.perf_counter()
+                eval_compile.result()
+                timing["eval_compile_wait_s"] = time.perf_counter() - start
                 evaluation = evaluate(env, trainer.apply, params, env_params, runs,
-                                      exp.evaluation, progress=log)
+                                      exp.evaluation, progress=log, evaluator=evaluator)
                 timing["eval_s"] = time.perf_counter() - start
                 evaluation["status"] = status
                 _write_json(out / "eval.json", evaluation)

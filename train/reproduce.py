@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from train import config as presets
+from train.config import DQNConfig
 from train.evaluation import CASE_LABELS, EvalConfig
 from train.experiment import ExperimentConfig, run_experiment
 from train.plots import table1_comparison
@@ -69,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="jittered starts per case and run")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the highway-env evaluation")
+    parser.add_argument("--from-run", type=Path, default=None,
+                        help="no training: build the tables from a finished experiment folder "
+                             "(its eval.json, config.json and run.json), e.g. a "
+                             "`python -m train.dqn --preset paper --seeds 5` run")
     return parser
 
 
@@ -182,36 +187,45 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     wall_start = time.perf_counter()
-    config = presets.preset(args.preset, args.n_envs)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    exp = ExperimentConfig(dqn=config, seeds=tuple(range(args.seeds)), sharing=(True, False),
-                           out=out / "training",
-                           evaluation=EvalConfig(num_starts=args.eval_starts,
-                                                 reference=not args.no_reference))
-    result = run_experiment(exp, log=lambda line: print(line, flush=True))
-    if result.evaluation is None:
-        print("no evaluation (interrupted): no table written", file=sys.stderr)
-        return 130
-    rows = table_rows(result.evaluation)
+    if args.from_run is not None:
+        evaluation = json.loads((args.from_run / "eval.json").read_text())
+        config = DQNConfig.from_dict(json.loads((args.from_run / "config.json").read_text())["dqn"])
+        run = json.loads((args.from_run / "run.json").read_text())
+        timing, status = dict(run["timing"]), f"{run['status']} (tables from {args.from_run})"
+        seeds = len({r["seed"] for r in evaluation["runs"]})
+    else:
+        config = presets.preset(args.preset, args.n_envs)
+        exp = ExperimentConfig(dqn=config, seeds=tuple(range(args.seeds)),
+                               sharing=(True, False), out=out / "training",
+                               evaluation=EvalConfig(num_starts=args.eval_starts,
+                                                     reference=not args.no_reference))
+        result = run_experiment(exp, log=lambda line: print(line, flush=True))
+        if result.evaluation is None:
+            print("no evaluation (interrupted): no table written", file=sys.stderr)
+            return 130
+        evaluation, timing, status = result.evaluation, dict(result.timing), result.status
+        seeds = args.seeds
+        timing["reproduce_wall_s"] = time.perf_counter() - wall_start
+    rows = table_rows(evaluation)
     verdict = checks(rows)
-    wall = time.perf_counter() - wall_start
-    timing = dict(result.timing, reproduce_wall_s=wall)
-    title = (f"Table 1, reproduced: {config.preset} preset, {args.seeds} seeds per scenario, "
+    wall = timing.get("reproduce_wall_s", timing.get("wall_s", float("nan")))
+    title = (f"Table 1, reproduced: {config.preset} preset, {seeds} seeds per scenario, "
              f"{config.n_envs} env(s) per run, {config.total_steps:,} env steps per run")
-    text = [markdown_table(rows, args.seeds, title), "", beyond_table(rows), "",
+    text = [markdown_table(rows, seeds, title), "", beyond_table(rows), "",
             "### The paper's claims, on our nominal-start figures", "",
             f"- with sharing, crash-free on the nominal start for every seed: "
             f"{verdict['sharing_crash_free_cases']} of {verdict['cases']} cases",
             f"- with-sharing reward >= without-sharing reward: "
             f"{verdict['sharing_not_worse_cases']} of {verdict['cases']} cases", "",
             "### Timing (this machine, this run)", "",
-            f"- wall-clock of `train.reproduce` after imports: {wall:.1f} s",
+            f"- wall-clock after imports: {wall:.1f} s",
             f"- compilation of the training loop: {timing.get('compile_s', float('nan')):.1f} s;"
             f" training: {timing.get('train_s', float('nan')):.1f} s "
             f"({timing.get('env_steps_per_s', float('nan')):,.0f} env steps/s over all runs); "
             f"evaluation: {timing.get('eval_s', float('nan')):.1f} s",
-            f"- status: {result.status}", ""]
+            f"- status: {status}", ""]
     (out / "table1.md").write_text("\n".join(text))
     write_csv(out / "table1.csv", rows)
     ours = {f"{k}_{s}": np.array([r[f"{k}_reward_{s}"] for r in rows])

@@ -3,7 +3,8 @@
 `make_train(config, env, env_params) -> train(key)` as PureJaxRL's: `jax.jit(jax.vmap(train))`
 of a batch of keys trains that many independent runs at once. `make_trainer` exposes the pieces
 (`init`, `run` a chunk of iterations, `train`) so that the CLI can run the same scan in chunks
-for progress reports and Ctrl-C, with results equal to the one-call run.
+for progress reports and Ctrl-C: the same trajectories as the one-call run (XLA compiles the two
+programs apart, so floats agree to rounding, tests/test_train_loop.py).
 
 One iteration t (0-based) of the loop, in SB3's order (`OffPolicyAlgorithm.collect_rollouts`,
 `DQN._on_step`, `DQN.train`), with n = `config.n_envs`:
@@ -74,6 +75,44 @@ class TrainState:
     num_updates: jax.Array
 
 
+@flax.struct.dataclass
+class Hyper:
+    """The config's numbers that do not fix a shape, as traced scalars.
+
+    The compiled loop takes them as an argument, so configs that differ only here (a learning
+    rate, a target interval, ...) share one compiled program. `Hyper.of(config)` fills them.
+    """
+
+    learning_rate: jax.Array
+    gamma: jax.Array
+    exploration_initial_eps: jax.Array
+    exploration_final_eps: jax.Array
+    exploration_fraction: jax.Array
+    max_grad_norm: jax.Array
+    huber_delta: jax.Array
+    adam_eps: jax.Array
+    learning_starts: jax.Array  # () int32, transitions
+    target_every: jax.Array  # () int32, iterations
+    train_freq: jax.Array  # () int32, iterations
+    total_steps: jax.Array  # () int32, transitions
+
+    @classmethod
+    def of(cls, config: DQNConfig) -> Hyper:
+        floats = ("learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
+                  "exploration_fraction", "max_grad_norm", "huber_delta", "adam_eps")
+        return cls(**{name: jnp.asarray(getattr(config, name), jnp.float32) for name in floats},
+                   learning_starts=jnp.asarray(config.learning_starts, jnp.int32),
+                   target_every=jnp.asarray(config.target_every, jnp.int32),
+                   train_freq=jnp.asarray(config.train_freq, jnp.int32),
+                   total_steps=jnp.asarray(config.total_steps, jnp.int32))
+
+
+def make_optimizer(hyper: Hyper) -> optax.GradientTransformation:
+    """SB3's: gradients clipped to a global norm (`clip_grad_norm_`), then Adam."""
+    return optax.chain(optax.clip_by_global_norm(hyper.max_grad_norm),
+                       optax.adam(hyper.learning_rate, eps=hyper.adam_eps))
+
+
 def default_env():
     """The scenario's JAX env (imported lazily: the trainer itself is env-agnostic)."""
     import jaxmerge
@@ -105,10 +144,7 @@ class Trainer:
         self.env_params = self.env.default_params if env_params is None else env_params
         self.mesh = mesh
         self.network: QNetwork = make_q_network(self.env.num_actions, config.hidden_sizes)
-        self.optimizer = optax.chain(
-            optax.clip_by_global_norm(config.max_grad_norm),
-            optax.adam(config.learning_rate, eps=config.adam_eps),
-        )
+        self.hyper = Hyper.of(config)
 
     # ------------------------------------------------------------------ pieces
     def apply(self, params, obs: jax.Array) -> jax.Array:
@@ -136,7 +172,7 @@ class Trainer:
         return TrainState(
             params=params,
             target_params=params,
-            opt_state=self.optimizer.init(params),
+            opt_state=make_optimizer(self.hyper).init(params),
             buffer=buffer_init(c.buffer_rows, c.n_envs, self.env.obs_dim),
             env_state=self._constrain_env(env_state),
             obs=self._constrain_env(obs.astype(jnp.float32)),
@@ -146,53 +182,53 @@ class Trainer:
             num_updates=jnp.zeros((), jnp.int32),
         )
 
-    def epsilon(self, t: jax.Array) -> jax.Array:
+    def epsilon(self, t: jax.Array, hyper: Hyper | None = None) -> jax.Array:
         """() epsilon used to act at iteration t."""
-        c = self.config
-        return linear_epsilon(t * c.n_envs / c.total_steps, c.exploration_initial_eps,
-                              c.exploration_final_eps, c.exploration_fraction)
+        h = self.hyper if hyper is None else hyper
+        progress = t * self.config.n_envs / h.total_steps.astype(jnp.float32)
+        return linear_epsilon(progress, h.exploration_initial_eps, h.exploration_final_eps,
+                              h.exploration_fraction)
 
     def _gradient_step(self, params, target_params, opt_state, buffer: ReplayBuffer,
-                       key: jax.Array):
-        c = self.config
-        batch = buffer_sample(buffer, key, c.batch_size)
+                       key: jax.Array, hyper: Hyper):
+        batch = buffer_sample(buffer, key, self.config.batch_size)
         (loss, aux), grads = jax.value_and_grad(dqn_loss, has_aux=True)(
-            params, target_params, self.network.apply, batch, c.gamma, c.huber_delta)
-        updates, opt_state = self.optimizer.update(grads, opt_state, params)
+            params, target_params, self.network.apply, batch, hyper.gamma, hyper.huber_delta)
+        updates, opt_state = make_optimizer(hyper).update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, jnp.mean(aux["q"])
 
-    def _train_call(self, state: TrainState, t: jax.Array):
-        """`gradient_steps` updates (SB3 `DQN.train`); returns state, mean loss, mean Q."""
-        keys = jax.random.split(jax.random.fold_in(state.sample_key, t), self.config.gradient_steps)
+    def _train_call(self, params, opt_state, target_params, buffer: ReplayBuffer,
+                    sample_key: jax.Array, t: jax.Array, hyper: Hyper):
+        """`gradient_steps` updates (SB3 `DQN.train`); returns params, opt_state, mean loss,
+        mean Q. Only what it changes goes in and out (no copy of the buffer in the cond)."""
+        keys = jax.random.split(jax.random.fold_in(sample_key, t), self.config.gradient_steps)
 
         def one(carry, key):
             params, opt_state = carry
-            params, opt_state, loss, q = self._gradient_step(params, state.target_params,
-                                                             opt_state, state.buffer, key)
+            params, opt_state, loss, q = self._gradient_step(params, target_params, opt_state,
+                                                             buffer, key, hyper)
             return (params, opt_state), (loss, q)
 
-        (params, opt_state), (losses, qs) = jax.lax.scan(one, (state.params, state.opt_state),
-                                                         keys)
-        state = state.replace(params=params, opt_state=opt_state,
-                              num_updates=state.num_updates + self.config.gradient_steps)
-        return state, jnp.mean(losses), jnp.mean(qs)
+        (params, opt_state), (losses, qs) = jax.lax.scan(one, (params, opt_state), keys)
+        return params, opt_state, jnp.mean(losses), jnp.mean(qs)
 
-    def step(self, state: TrainState, t: jax.Array, env_params=None):
+    def step(self, state: TrainState, t: jax.Array, env_params=None, hyper: Hyper | None = None):
         """One iteration t (see the module docstring). Returns (state, metrics of this step).
 
-        `t` must not be batched under vmap: the target copy and the training call are
-        `lax.cond`s on it, which stay conditional only while their predicate is unbatched.
+        `t` and `hyper` must not be batched under vmap: the target copy and the training call
+        are `lax.cond`s on them, which stay conditional only while their predicate is unbatched.
         """
         c, env = self.config, self.env
         env_params = self.env_params if env_params is None else env_params
+        h = self.hyper if hyper is None else hyper
 
         # 1. act
-        epsilon = self.epsilon(t)
+        epsilon = self.epsilon(t, h)
         coin_key, action_key = jax.random.split(jax.random.fold_in(state.explore_key, t))
         greedy = jnp.argmax(self.apply(state.params, state.obs), axis=-1).astype(jnp.int32)
         random_action = jax.random.randint(action_key, (c.n_envs,), 0, env.num_actions,
                                            jnp.int32)
-        warmup = t * c.n_envs < c.learning_starts
+        warmup = t * c.n_envs < h.learning_starts
         explore = warmup | (jax.random.uniform(coin_key, (c.n_envs,)) < epsilon)
         action = jnp.where(explore, random_action, greedy)
 
@@ -209,16 +245,22 @@ class Trainer:
                               obs=self._constrain_env(obs.astype(jnp.float32)))
 
         # 3. target copy, before the update (SB3 calls _on_step at the end of the rollout)
-        copy_target = (t + 1) % c.target_every == 0
+        copy_target = (t + 1) % h.target_every == 0
         target_params = jax.lax.cond(copy_target, lambda: state.params,
                                      lambda: state.target_params)
         state = state.replace(target_params=target_params)
 
         # 4. train
-        train_now = ((t + 1) * c.n_envs > c.learning_starts) & ((t + 1) % c.train_freq == 0)
+        train_now = ((t + 1) * c.n_envs > h.learning_starts) & ((t + 1) % h.train_freq == 0)
         zero = jnp.zeros((), jnp.float32)
-        state, loss, q_mean = jax.lax.cond(train_now, lambda s: self._train_call(s, t),
-                                           lambda s: (s, zero, zero), state)
+        params, opt_state, loss, q_mean = jax.lax.cond(
+            train_now,
+            lambda p, o: self._train_call(p, o, state.target_params, state.buffer,
+                                          state.sample_key, t, h),
+            lambda p, o: (p, o, zero, zero), state.params, state.opt_state)
+        state = state.replace(params=params, opt_state=opt_state,
+                              num_updates=state.num_updates
+                              + jnp.where(train_now, c.gradient_steps, 0).astype(jnp.int32))
 
         def finished(name):
             value = info.get(name)
@@ -239,14 +281,15 @@ class Trainer:
         }
         return state, metrics
 
-    def run(self, state: TrainState, t0: jax.Array, length: int, env_params=None):
+    def run(self, state: TrainState, t0: jax.Array, length: int, env_params=None,
+            hyper: Hyper | None = None):
         """Iterations t0 .. t0 + length - 1 in one `lax.scan`.
 
         Returns:
             (state, metrics) with metrics {name: (length,)} per iteration (`METRIC_NAMES`).
         """
         ts = jnp.asarray(t0, jnp.int32) + jnp.arange(length, dtype=jnp.int32)
-        return jax.lax.scan(lambda s, t: self.step(s, t, env_params), state, ts)
+        return jax.lax.scan(lambda s, t: self.step(s, t, env_params, hyper), state, ts)
 
     def train(self, key: jax.Array, env_params=None):
         """The whole run from one key: `init` then all `config.num_iterations` iterations.
@@ -291,7 +334,7 @@ class BatchedTrainer:
         spmd = "run" if mesh is not None else None
         self._init = jax.jit(jax.vmap(trainer.init, in_axes=(0, 0), spmd_axis_name=spmd))
         self._run = jax.jit(
-            jax.vmap(trainer.run, in_axes=(0, None, None, 0), spmd_axis_name=spmd),
+            jax.vmap(trainer.run, in_axes=(0, None, None, 0, None), spmd_axis_name=spmd),
             static_argnums=(2,), donate_argnums=(0,))
 
     def _put(self, tree):
@@ -303,10 +346,16 @@ class BatchedTrainer:
     def init(self, keys: jax.Array, env_params) -> TrainState:
         return self._init(self._put(keys), self._put(env_params))
 
-    def run(self, state: TrainState, t0: int, length: int, env_params):
-        return self._run(state, jnp.int32(t0), length, self._put(env_params))
+    def run(self, state: TrainState, t0: int, length: int, env_params,
+            hyper: Hyper | None = None):
+        hyper = self.trainer.hyper if hyper is None else hyper
+        return self._run(state, jnp.int32(t0), length, self._put(env_params), hyper)
 
-    def lower_run(self, state: TrainState, length: int, env_params):
-        """The lowered chunk (for `.compile()` ahead of time, timed apart from training)."""
-        return self._run.lower(state, jnp.int32(0), length, self._put(env_params))
+    def compile_run(self, state: TrainState, length: int, env_params) -> Callable:
+        """The chunk compiled ahead of time (timed apart from training):
+        `f(state, t0, env_params, hyper) -> (state, metrics)`."""
+        compiled = self._run.lower(state, jnp.int32(0), length, self._put(env_params),
+                                   self.trainer.hyper).compile()
+        return lambda state, t0, env_params, hyper: compiled(
+            state, jnp.int32(t0), self._put(env_params), hyper)
 

@@ -43,16 +43,20 @@ class Candidate:
     exploration_fraction: float = 0.25
     warmup_iterations: int = 10
     buffer_rows: int = 100
+    hidden_sizes: tuple[int, ...] = (512, 512)
 
     @property
     def name(self) -> str:
         return (f"E{self.n_envs}-I{self.iterations}-B{self.batch_size}-G{self.gradient_steps}"
                 f"-T{self.target_every}-LR{self.learning_rate:g}-X{self.exploration_fraction:g}"
-                f"-R{self.buffer_rows}")
+                f"-R{self.buffer_rows}"
+                + ("" if self.hidden_sizes == (512, 512) else
+                   "-H" + "x".join(map(str, self.hidden_sizes))))
 
     def config(self) -> DQNConfig:
         n = self.n_envs
-        return DQNConfig(learning_rate=self.learning_rate, buffer_size=self.buffer_rows * n,
+        return DQNConfig(hidden_sizes=self.hidden_sizes, learning_rate=self.learning_rate,
+                         buffer_size=self.buffer_rows * n,
                          learning_starts=self.warmup_iterations * n, batch_size=self.batch_size,
                          gradient_steps=self.gradient_steps,
                          target_update_interval=self.target_every * n,
@@ -60,16 +64,29 @@ class Candidate:
                          exploration_fraction=self.exploration_fraction, preset="candidate")
 
 
+def _grid(base: Candidate, **axes) -> tuple[Candidate, ...]:
+    """Every combination of the given fields' values on top of `base`."""
+    out = [base]
+    for name, values in axes.items():
+        out = [dataclasses.replace(c, **{name: v}) for c in out for v in values]
+    return tuple(out)
+
+
+# Candidates of one group share their shapes (n_envs, batch, gradient steps, buffer), hence one
+# compiled program; learning rate, target interval, exploration and warm-up are traced inputs.
+_BASE = Candidate(n_envs=16, iterations=3000, batch_size=32, gradient_steps=4, target_every=12,
+                  learning_rate=1e-3, exploration_fraction=0.1, warmup_iterations=60,
+                  buffer_rows=1000)
+# Many envs: 100 iterations (the env steps of 1024-4096 envs cost most), updates per iteration.
+_WIDE = Candidate(n_envs=1024, iterations=100, batch_size=32, gradient_steps=119, target_every=1,
+                  learning_rate=1e-3, exploration_fraction=0.1, warmup_iterations=1,
+                  buffer_rows=25)
 CANDIDATES = (
-    Candidate(),
-    Candidate(batch_size=128),
-    Candidate(gradient_steps=4, batch_size=128),
-    Candidate(target_every=8),
-    Candidate(learning_rate=1e-3),
-    Candidate(n_envs=32, iterations=600),
-    Candidate(n_envs=16, iterations=800, gradient_steps=1),
-    Candidate(exploration_fraction=0.1),
-    Candidate(buffer_rows=200),
+    _BASE,
+    dataclasses.replace(_BASE, n_envs=8),
+    _WIDE,
+    dataclasses.replace(_WIDE, exploration_fraction=0.3),
+    dataclasses.replace(_WIDE, learning_rate=5e-4),
 )
 
 
@@ -99,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="eval.json of the paper preset's 10 runs")
     parser.add_argument("--only", default=None, help="run the candidates whose name contains it")
     parser.add_argument("--eval-starts", type=int, default=32)
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per scenario")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     table = args.out / "tuning.csv"
@@ -109,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     for candidate in CANDIDATES:
         if args.only and args.only not in candidate.name:
             continue
-        exp = ExperimentConfig(dqn=candidate.config(), seeds=tuple(range(5)),
+        exp = ExperimentConfig(dqn=candidate.config(), seeds=tuple(range(args.seeds)),
                                sharing=(True, False), out=args.out / candidate.name,
                                evaluation=EvalConfig(num_starts=args.eval_starts,
                                                      reference=False), progress_reports=4)

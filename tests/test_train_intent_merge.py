@@ -1,0 +1,142 @@
+"""End to end on the real JAX env (`jaxmerge.IntentMerge`): `python -m train.dqn` on a small
+budget learns measurably and writes files that load back; the evaluation's nominal starts are
+the `Scenario.nominal` starts; Table 1 is built from its output.
+
+One CLI run (module fixture) serves every test here; the budget is small so that CI stays
+within its time (compiling the env's step dominates).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmerge
+from jaxmerge import scenario as sc
+from train import dqn
+from train import reproduce as rep
+from train.checkpoint import CheckpointError, load_checkpoint
+from train.config import DQNConfig
+from train.evaluation import nominal_starts, reference_episodes
+
+N_ENVS = 16
+ITERATIONS = 1000
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dqn")
+    code = dqn.main(["--n-envs", str(N_ENVS), "--total-steps", str(N_ENVS * ITERATIONS),
+                     "--seeds", "1", "--sharing", "both", "--out", str(out),
+                     "--eval-starts", "8", "--progress-reports", "4"])
+    return code, out
+
+
+def test_cli_writes_every_file(cli_run):
+    code, out = cli_run
+    assert code == 0
+    for name in ("config.json", "metrics.csv", "eval.json", "checkpoint.msgpack",
+                 "learning_curves.png", "run.json"):
+        assert (out / name).stat().st_size > 0, name
+    config = json.loads((out / "config.json").read_text())
+    assert config["dqn"]["preset"] == "fast" and config["dqn"]["n_envs"] == N_ENVS
+    assert [r["sharing"] for r in config["runs"]] == [True, False]
+    assert json.loads((out / "run.json").read_text())["status"] == "complete"
+
+
+def test_training_learns_measurably(cli_run):
+    """The last fifth of training episodes (epsilon 0.05) beat the random warm-up's by a margin,
+    in both scenarios, and crash less."""
+    _, out = cli_run
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    for run in ("0", "1"):
+        run_rows = [r for r in rows if r["run"] == run and int(r["episodes"]) > 0]
+        n = len(run_rows)
+
+        def pooled(part, key):
+            episodes = np.array([int(r["episodes"]) for r in part])
+            values = np.array([float(r[key]) for r in part])
+            return float((values * episodes).sum() / episodes.sum())
+        early, late = run_rows[: n // 10 + 1], run_rows[-(n // 5):]
+        assert pooled(late, "mean_return") > pooled(early, "mean_return") + 1.0, run
+        assert pooled(late, "crash_rate") < pooled(early, "crash_rate"), run
+
+
+def test_eval_json_and_reference_agree(cli_run):
+    _, out = cli_run
+    evaluation = json.loads((out / "eval.json").read_text())
+    assert evaluation["cases"] == [c if t is None else f"{c}@{t:g}" for c, t in sc.CASES]
+    for scenario in ("sharing", "no_sharing"):
+        rows = evaluation["summary"][scenario]
+        assert len(rows) == 10
+        for row in rows:
+            assert np.isfinite(row["nominal_return_mean"])
+            assert 0.0 <= row["jittered_episode_crash_rate"] <= 1.0
+            assert np.isfinite(row["reference_return_mean"])
+    # The same greedy policies in both simulators: the JAX env's nominal episodes should be
+    # highway-env's (the simulators are held to each other by parity_tests/).
+    nominal = np.array(evaluation["nominal"]["return"])
+    reference = np.array(evaluation["reference"]["return"])
+    assert nominal.shape == reference.shape == (2, 10)
+    assert np.median(np.abs(nominal - reference)) < 1e-3
+
+
+def test_checkpoint_loads_back_and_refuses_another_config(cli_run):
+    _, out = cli_run
+    config = DQNConfig.from_dict(json.loads((out / "config.json").read_text())["dqn"])
+    ck = load_checkpoint(out / "checkpoint.msgpack", config=config, obs_dim=sc.OBS_DIM,
+                         num_actions=len(sc.ACTIONS))
+    assert [r["sharing"] for r in ck.runs] == [True, False]
+    assert jax.tree.leaves(ck.params)[0].shape[0] == 2
+    with pytest.raises(CheckpointError, match="hidden_sizes"):
+        load_checkpoint(out / "checkpoint.msgpack", config=config.replace(hidden_sizes=(64,)))
+    # The loaded parameters replay the evaluation's highway-env episodes of the first cases.
+    evaluation = json.loads((out / "eval.json").read_text())
+    replay = reference_episodes(ck.params, [r["sharing"] for r in ck.runs], cases=2)
+    np.testing.assert_array_equal(replay["actions"],
+                                  np.array(evaluation["reference"]["actions"])[:, :2])
+
+
+def test_nominal_starts_are_the_scenarios_nominal_starts():
+    """The evaluation starts nominal episodes with `reset_case` and jitter off, compiled; it
+    must be `reset_to(Scenario.nominal(...))` exactly."""
+    env = jaxmerge.IntentMerge()
+    reset = jax.jit(jax.vmap(env.reset_case, in_axes=(0, 0, None)))
+    for sharing in (True, False):
+        params = env.default_params.replace(sharing=jnp.asarray(sharing),
+                                            jitter=jnp.asarray(False))
+        keys = jax.random.split(jax.random.key(sharing), len(sc.CASES))
+        compiled = reset(keys, jnp.arange(len(sc.CASES)), params)
+        host = nominal_starts(env, sharing)
+        for a, b in zip(jax.tree.leaves(compiled), jax.tree.leaves(host), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_table1_from_the_cli_evaluation(cli_run, tmp_path):
+    _, out = cli_run
+    evaluation = json.loads((out / "eval.json").read_text())
+    rows = rep.table_rows(evaluation)
+    assert len(rows) == 10
+    assert rows[0]["paper_sharing_reward_mean"] == 2.725
+    text = rep.markdown_table(rows, 1, "t")
+    assert text.count("\n| ") == 11 and "IDLE | N/A" in text
+    verdict = rep.checks(rows)
+    assert verdict["cases"] == 10
+    assert verdict["sharing_crash_free_all"] == all(r["sharing_crash_pct"] == 0 for r in rows)
+    rep.write_csv(tmp_path / "t.csv", rows)
+    assert len(list(csv.DictReader((tmp_path / "t.csv").open()))) == 10
+
+
+def test_help_lists_the_options():
+    proc = subprocess.run([sys.executable, "-m", "train.dqn", "--help"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0
+    for flag in ("--n-envs", "--seeds", "--sharing", "--preset", "--total-steps", "--out"):
+        assert flag in proc.stdout
