@@ -40,15 +40,12 @@ DIAGONAL = np.sqrt((2 * HALF_LENGTH) ** 2 + (2 * HALF_WIDTH) ** 2)  # `RoadObjec
 # The checks in `Road.step`'s order: for each i, the vehicles after it, then the obstacle.
 PAIRS = tuple((i, j) for i in range(sc.NUM_VEHICLES)
               for j in list(range(i + 1, sc.NUM_VEHICLES)) + [OBSTACLE])
-# INVOLVES[k, p]: vehicle k is in pair p. SHARE[k, p]: the part of pair p's translation that
-# becomes k's impact: +1/2 as its first object, -1/2 as its second, +1 against the obstacle.
-INVOLVES = np.zeros((sc.NUM_VEHICLES, len(PAIRS)), bool)
+# SHARE[k, p]: the part of pair p's translation that becomes vehicle k's impact: +1/2 as its
+# first object, -1/2 as its second, +1 against the obstacle (0 when k is not in the pair).
 SHARE = np.zeros((sc.NUM_VEHICLES, len(PAIRS)))
 for _p, (_a, _b) in enumerate(PAIRS):
-    INVOLVES[_a, _p] = True
     SHARE[_a, _p] = 1.0 if _b == OBSTACLE else 0.5
     if _b != OBSTACLE:
-        INVOLVES[_b, _p] = True
         SHARE[_b, _p] = -0.5
 
 
@@ -148,11 +145,25 @@ def resolve(crashed, intersecting, will_intersect, translation):
     Returns:
         (crashed (6,), impact (6, 2) m, has_impact (6,)): a vehicle's impact comes from the
         last pair, in `PAIRS` order, that will intersect it.
+
+    The pair loop is unrolled as highway-env runs it, on per-vehicle scalars: 21 selects per
+    vehicle field. (The same outcome written with (6, P) masks compiles to loops over a
+    (batch, 6, P) array and cost this test 3 times as much under `vmap`.)
     """
-    order = np.arange(len(PAIRS))
-    crashed = crashed | jnp.any(INVOLVES & intersecting, axis=-1)
-    last = jnp.max(jnp.where(INVOLVES & will_intersect, order, -1), axis=-1)  # (6,)
-    chosen = (order == last[:, None]) & (last[:, None] >= 0)  # (6, P)
-    impact = jnp.stack([jnp.sum(jnp.where(chosen, SHARE * translation[:, axis], 0.0), axis=1)
-                        for axis in (0, 1)], axis=-1)
-    return crashed, impact, last >= 0
+    dtype = translation.dtype
+    crashed = [crashed[k] for k in range(sc.NUM_VEHICLES)]
+    impact_x = [jnp.zeros((), dtype)] * sc.NUM_VEHICLES
+    impact_y = [jnp.zeros((), dtype)] * sc.NUM_VEHICLES
+    has_impact = [jnp.zeros((), bool)] * sc.NUM_VEHICLES
+    for p, (a, b) in enumerate(PAIRS):
+        hit, will = intersecting[p], will_intersect[p]
+        for k in (a, b):
+            if k == OBSTACLE:
+                continue
+            share = SHARE[k, p]
+            crashed[k] = crashed[k] | hit
+            impact_x[k] = jnp.where(will, share * translation[p, 0], impact_x[k])
+            impact_y[k] = jnp.where(will, share * translation[p, 1], impact_y[k])
+            has_impact[k] = has_impact[k] | will
+    impact = jnp.stack([jnp.stack(impact_x), jnp.stack(impact_y)], axis=-1)
+    return jnp.stack(crashed), impact, jnp.stack(has_impact)

@@ -58,38 +58,46 @@ def decide(vehicles: VehicleState):
     v = vehicles
     s, r = road.local_coordinates(v.position)  # (6, L)
     objects = traffic.make_objects(v.position, v.heading, v.speed, v.target_speed, v.lane)
-    on_lanes = traffic.objects_on_lanes(s, r)
-    ids = np.arange(sc.NUM_VEHICLES)
 
     # A crashed IDM vehicle returns from `act` before anything; MDP vehicles always act.
     acts = ~(v.crashed & IS_HUMAN)
     followed = jnp.where(acts, control.follow_road(v.target_lane, s), v.target_lane)
-
-    # MOBIL, for humans on their target lane whose timer fires (`do_every`: delay < timer).
-    front_current, _ = traffic.neighbours(objects, on_lanes, ids, v.lane[:, None])
-    front_current = front_current[:, 0]  # (6, O)
-    h = HUMANS
-    mobil_target = traffic.mobil_choice(objects, on_lanes, h, v.lane[h], followed[h], s[h], r[h],
-                                        front_current[h])
     on_target = v.lane == followed
+    # MOBIL runs for humans on their target lane whose timer fires (`do_every`: delay < timer).
     fires = acts & IS_HUMAN & on_target & (traffic.LANE_CHANGE_DELAY < v.timer)
     timer = jnp.where(fires, 0.0, v.timer)
-
-    # The abort rule, in list order: slot i reads the targets of slots < i as already decided
-    # in this pass and of slots > i as they were before it.
-    close_ahead = traffic.abort_conditions(objects)  # (6, 6)
     same_road = jnp.asarray(road.LANE_ROAD)[v.lane] == jnp.asarray(road.LANE_ROAD)[followed]
-    targets = v.target_lane
-    for i in range(sc.NUM_VEHICLES):
+
+    # What each human's decision reads that does not depend on the order of decisions: its
+    # IDM acceleration on its current lane, MOBIL's choice, and the pairwise abort conditions.
+    idm_current, mobil_target, close_ahead = {}, {}, {}
+    for i in HUMANS:
+        front, _ = traffic.neighbours(objects, i, v.lane[i])
+        idm_current[i] = traffic.idm_acceleration(objects[i], True, front.object, front.exists)
+        mobil_target[i] = traffic.mobil_choice(objects, i, v.lane[i], followed[i], s[i], r[i],
+                                               idm_current[i])
+        close_ahead[i] = {j: traffic.aborts_for(objects[i], objects[j])
+                          for j in range(sc.NUM_VEHICLES) if j != i}
+    # The barrier materialises these once: without it XLA fuses the searches into each of the
+    # several consumers of the decisions below and evaluates them several times over
+    # (measured: 4 copies, 1.6x the time of the whole sub-step).
+    idm_current, mobil_target, close_ahead = jax.lax.optimization_barrier(
+        (idm_current, mobil_target, close_ahead))
+
+    # Decisions in list order: the AVs' targets are the followed ones; the humans' abort rule
+    # reads the targets of slots < i as already decided in this pass and of slots > i as they
+    # were before it.
+    targets = [followed[i] if i in AVS else v.target_lane[i] for i in range(sc.NUM_VEHICLES)]
+    for i in HUMANS:
         new_target = followed[i]
-        if IS_HUMAN[i]:
-            heading_there = (v.lane != new_target) & (targets == new_target)
-            abort = jnp.any(close_ahead[i] & heading_there)
-            changing = acts[i] & ~on_target[i] & same_road[i]
-            new_target = jnp.where(changing & abort, v.lane[i], new_target)
-            mobil_here = mobil_target[i - HUMANS[0]]
-            new_target = jnp.where(fires[i], mobil_here, new_target)
-        targets = targets.at[i].set(new_target)
+        abort = jnp.zeros((), bool)
+        for j, ahead in close_ahead[i].items():
+            heading_there = (v.lane[j] != new_target) & (targets[j] == new_target)
+            abort = abort | (heading_there & ahead)
+        changing = acts[i] & ~on_target[i] & same_road[i]
+        new_target = jnp.where(changing & abort, v.lane[i], new_target)
+        targets[i] = jnp.where(fires[i], mobil_target[i], new_target)
+    targets = jnp.stack(targets)
 
     # Low-level commands on the final targets.
     s_target = control.select_lane(s, targets)
@@ -98,18 +106,15 @@ def decide(vehicles: VehicleState):
                                         v.heading, v.speed)
     speed_command = control.speed_control(v.target_speed, v.speed)
 
-    # IDM on the current lane, and on the target lane while changing lanes.
-    me = objects.slots(ids)
-    idm_current = traffic.idm_acceleration(me, True, objects.pick(front_current),
-                                           jnp.any(front_current, -1))
-    front_target, _ = traffic.neighbours(objects, on_lanes, ids, targets[:, None])
-    front_target = front_target[:, 0]
-    idm_target = traffic.idm_acceleration(me, True, objects.pick(front_target),
-                                          jnp.any(front_target, -1))
-    idm = jnp.where(v.lane != targets, jnp.minimum(idm_current, idm_target), idm_current)
-    idm = jnp.clip(idm, -traffic.ACC_MAX, traffic.ACC_MAX)
-    acceleration = jnp.where(IS_HUMAN, idm, speed_command)
-    return v.replace(target_lane=targets, timer=timer), steering, acceleration
+    # Humans: IDM on the current lane, and on the target lane while changing lanes.
+    acceleration = [speed_command[i] for i in AVS]
+    for i in HUMANS:
+        front, _ = traffic.neighbours(objects, i, targets[i])
+        idm_target = traffic.idm_acceleration(objects[i], True, front.object, front.exists)
+        idm = jnp.where(v.lane[i] != targets[i], jnp.minimum(idm_current[i], idm_target),
+                        idm_current[i])
+        acceleration.append(jnp.clip(idm, -traffic.ACC_MAX, traffic.ACC_MAX))
+    return v.replace(target_lane=targets, timer=timer), steering, jnp.stack(acceleration)
 
 
 def substep(vehicles: VehicleState) -> VehicleState:

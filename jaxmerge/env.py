@@ -186,21 +186,17 @@ class IntentMerge:
     def _merge_neighbours(self, vehicles: VehicleState):
         """AV 1's front and rear neighbours on its lane, and the gaps to them (m)."""
         v = vehicles
-        s, r = road.local_coordinates(v.position)
         objects = traffic.make_objects(v.position, v.heading, v.speed, v.target_speed, v.lane)
-        on_lanes = traffic.objects_on_lanes(s, r)
-        front, rear = traffic.neighbours(objects, on_lanes, [0], v.lane[:1, None])
-        front, rear = front[0, 0], rear[0, 0]
-        me = objects.slots([0])
-        front_obj, rear_obj = objects.pick(front), objects.pick(rear)
-        x0 = me.lane_x0[0]
+        front, rear = traffic.neighbours(objects, 0, v.lane[0])
+        me = objects[0]
+        x0 = me.lane_x0
         gaps = {
-            "front_gap": (front_obj.x - x0) - (me.x[0] - x0),
-            "rear_gap": -((rear_obj.x - x0) - (me.x[0] - x0)),
-            "front_speed": front_obj.speed,
-            "rear_speed": rear_obj.speed,
+            "front_gap": (front.object.x - x0) - (me.x - x0),
+            "rear_gap": -((rear.object.x - x0) - (me.x - x0)),
+            "front_speed": front.object.speed,
+            "rear_speed": rear.object.speed,
         }
-        return jnp.any(front), jnp.any(rear), gaps
+        return front.exists, rear.exists, gaps
 
     def step(self, key, state: EnvState, action, params: EnvParams):
         """One policy step with auto-reset. Returns (obs, state, reward, terminated, truncated,

@@ -1,11 +1,17 @@
 """highway-env's human drivers: IDM, MOBIL, neighbour search (vehicle/behavior.py, road/road.py).
 
 The road's objects are the six vehicles plus the obstacle (slot 6), as `Road.vehicles +
-Road.objects`. Everything is dense over objects: a neighbour is a one-hot mask over the seven
-objects rather than a gather, which XLA's CPU backend fuses well (PERFORMANCE.md).
+Road.objects`, held as a tuple of seven `RoadObject`s whose fields are scalars, and every
+search over them is a Python loop over the slots, in list order, as highway-env's loops run.
 
-Functions here are written for one environment (batch with `jax.vmap`). Shapes: O = 7
-objects, L = 9 lanes, E = ego vehicles asked about, Q = query lanes per ego.
+Why scalars and unrolled loops: under `jax.vmap` a per-environment scalar becomes an array of
+shape (batch,), and XLA's CPU backend compiles chains of elementwise operations on such arrays
+into long vectorised loops. The same search written over small per-environment axes (masks of
+shape (egos, lanes, objects), reductions over the seven objects) becomes arrays of shape
+(batch, 6, 2, 7) whose short minor axes defeat vectorisation: measured, the unrolled search was
+about 3x faster at 4096 environments (benchmarks/RESULTS.md).
+
+Functions here are written for one environment (batch with `jax.vmap`).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ COMFORT_ACC_MAX = 3.0  # m/s^2
 COMFORT_ACC_MIN = -5.0  # m/s^2
 DISTANCE_WANTED = 5.0 + 5.0  # m, 5 + ControlledVehicle.LENGTH
 TIME_WANTED = 1.5  # s
-DELTA = 4.0
+DELTA = 4  # IDM's exponent (4.0 in highway-env), an integer power here
 POLITENESS = 0.0  # MOBIL's politeness: 0, so the followers' terms of MOBIL's jerk vanish
 LANE_CHANGE_MIN_ACC_GAIN = 0.2  # m/s^2
 LANE_CHANGE_MAX_BRAKING_IMPOSED = 2.0  # m/s^2
@@ -35,17 +41,22 @@ NUM_OBJECTS = sc.NUM_VEHICLES + 1
 OBSTACLE_SLOT = sc.NUM_VEHICLES
 OBSTACLE_LANE = sc.LANE_ID[("b", "c", 2)]  # the obstacle's `lane_index` (closest lane)
 
+# Lane sets as bit masks (bit l = lane l): the lanes an object is on, and for each query lane
+# the lanes `Road.neighbour_vehicles` searches (`road.SEARCH_LANES`); an object is a candidate
+# when the two masks share a bit.
+LANE_BITS = (1 << np.arange(road.NUM_LANES)).astype(np.int32)  # (9,)
+SEARCH_BITS = np.array([int(np.sum(LANE_BITS[row])) for row in road.SEARCH_LANES],
+                       np.int32)  # (9,)
+
 
 @struct.dataclass
-class Objects:
-    """What the traffic models read of an object (or of a selection of objects).
+class RoadObject:
+    """What the traffic models read of one object; every field is a scalar.
 
-    Every field is a scalar per object, of shape S: S = (O,) for the road's objects, any shape
-    for a selection (no trailing vector axes: XLA's CPU backend fuses scalar fields into
-    vectorised loops, where (..., 2) vectors cost several times more). x (m); vx, vy (m/s),
-    `Vehicle.velocity` = speed (cos h, sin h); dir_x, dir_y, `direction`; speed, target_speed
-    (m/s); lane_x0 (m), x0 of the object's current lane; is_vehicle (False for the obstacle,
-    which IDM treats as no ego at all, and which stands still).
+    x (m); vx, vy (m/s), `Vehicle.velocity` = speed (cos h, sin h); dir_x, dir_y,
+    `direction`; speed, target_speed (m/s); lane_x0 (m), x0 of the object's current lane;
+    on_lanes: int32 bit mask of the lanes the object is on (`on_lane(margin=1)`); is_vehicle
+    (False for the obstacle, which IDM treats as no ego at all, and which stands still).
     """
 
     x: jnp.ndarray
@@ -56,120 +67,123 @@ class Objects:
     speed: jnp.ndarray
     target_speed: jnp.ndarray
     lane_x0: jnp.ndarray
-    is_vehicle: jnp.ndarray
-
-    _FLOAT_FIELDS = ("x", "vx", "vy", "dir_x", "dir_y", "speed", "target_speed", "lane_x0")
-
-    def pick(self, one_hot) -> Objects:
-        """Select with one-hot masks (..., O) -> fields (...); zeros where the mask is empty.
-
-        A masked sum, exact for finite values (x + 0 = x), instead of a gather.
-        """
-        fields = {name: jnp.sum(jnp.where(one_hot, getattr(self, name), 0.0), axis=-1)
-                  for name in self._FLOAT_FIELDS}
-        return Objects(**fields, is_vehicle=jnp.any(one_hot & self.is_vehicle, axis=-1))
-
-    def slots(self, ids) -> Objects:
-        """The objects at static slot ids (E,) -> fields (E,)."""
-        ids = np.asarray(ids)
-        return jax.tree.map(lambda field: field[ids], self)
-
-    def expand(self, axis: int = -1) -> Objects:
-        """Insert a broadcast axis into every field."""
-        return jax.tree.map(lambda field: jnp.expand_dims(field, axis), self)
+    on_lanes: jnp.ndarray
+    is_vehicle: bool = struct.field(pytree_node=False, default=True)
 
 
-def make_objects(position, heading, speed, target_speed, lane) -> Objects:
-    """The seven objects from the vehicles' (6,) fields and the static obstacle."""
+@struct.dataclass
+class Neighbour:
+    """The result of a neighbour search: the object found (its fields; zeros when there is
+    none), whether there is one, and its slot (-1 when none)."""
+
+    object: RoadObject
+    exists: jnp.ndarray
+    slot: jnp.ndarray
+
+
+def _on_lane_bits(s, r):
+    """(...,) int32 bit mask of the lanes where `on_lane(margin=1)` holds, from (..., 9)."""
+    on = road.on_lane(s, r, NEIGHBOUR_MARGIN)
+    return jnp.sum(jnp.where(on, LANE_BITS, 0), axis=-1).astype(jnp.int32)
+
+
+def make_objects(position, heading, speed, target_speed, lane) -> tuple[RoadObject, ...]:
+    """The seven objects, in list order, from the vehicles' (6,) fields and the obstacle."""
     dtype = position.dtype
     cos, sin = jnp.cos(heading), jnp.sin(heading)
-
-    def append(values, obstacle_value):
-        return jnp.concatenate([values, jnp.asarray(obstacle_value, dtype)[None]], axis=0)
-
-    return Objects(
-        x=append(position[:, 0], sc.OBSTACLE_POSITION[0]),
-        vx=append(speed * cos, 0.0), vy=append(speed * sin, 0.0),
-        dir_x=append(cos, 1.0), dir_y=append(sin, 0.0),
-        speed=append(speed, 0.0),
-        target_speed=append(target_speed, 0.0),
-        lane_x0=append(jnp.asarray(road.LANE_X0, dtype)[lane], road.LANE_X0[OBSTACLE_LANE]),
-        is_vehicle=jnp.arange(NUM_OBJECTS) < sc.NUM_VEHICLES,
-    )
-
-
-def objects_on_lanes(vehicle_s, vehicle_r):
-    """(O, L) bool: each object is on each lane with `on_lane(margin=1)`.
-
-    Args:
-        vehicle_s, vehicle_r: (6, L) the vehicles' local coordinates on every lane.
-    """
-    obstacle_s, obstacle_r = road.local_coordinates(jnp.asarray(sc.OBSTACLE_POSITION,
-                                                                vehicle_s.dtype))
-    s = jnp.concatenate([vehicle_s, obstacle_s[None]], axis=0)
-    r = jnp.concatenate([vehicle_r, obstacle_r[None]], axis=0)
-    return road.on_lane(s, r, NEIGHBOUR_MARGIN)
+    s, r = road.local_coordinates(position)  # (6, 9)
+    on_lanes = _on_lane_bits(s, r)
+    lane_x0 = jnp.asarray(road.LANE_X0, dtype)[lane]
+    vehicles = tuple(
+        RoadObject(x=position[k, 0], vx=speed[k] * cos[k], vy=speed[k] * sin[k],
+                   dir_x=cos[k], dir_y=sin[k], speed=speed[k], target_speed=target_speed[k],
+                   lane_x0=lane_x0[k], on_lanes=on_lanes[k])
+        for k in range(sc.NUM_VEHICLES))
+    obstacle_position = jnp.asarray(sc.OBSTACLE_POSITION, dtype)
+    zero = jnp.zeros((), dtype)
+    obstacle = RoadObject(
+        x=obstacle_position[0], vx=zero, vy=zero, dir_x=jnp.ones((), dtype), dir_y=zero,
+        speed=zero, target_speed=zero, lane_x0=jnp.asarray(road.LANE_X0[OBSTACLE_LANE], dtype),
+        on_lanes=_on_lane_bits(*road.local_coordinates(obstacle_position)), is_vehicle=False)
+    return vehicles + (obstacle,)
 
 
-def neighbours(objects: Objects, on_lanes, ego_ids, query_lane):
+def neighbours(objects: tuple[RoadObject, ...], ego_slot: int, query_lane):
     """`Road.neighbour_vehicles(vehicle, lane)` with connected lanes.
 
     Args:
-        objects: the road's objects, fields (O,).
-        on_lanes: (O, L) from `objects_on_lanes`.
-        ego_ids: (E,) static slots of the ego vehicles.
-        query_lane: (E, Q) int lane ids to search, per ego.
+        objects: the road's seven objects, from `make_objects`.
+        ego_slot: the ego vehicle's static slot.
+        query_lane: () int lane id to search.
 
     Returns:
-        (front, rear): (E, Q, O) one-hot masks, all False when there is none. Candidates are
-        the other objects on any lane highway-env searches for the query lane
-        (`road.SEARCH_LANES`); s = x - x0(query lane) for all of them (see `road`). Front: the
-        smallest s >= the ego's, the last in list order on ties (highway-env replaces on
-        s_v <= s_front); rear: the largest s < the ego's, the first on ties.
+        (front, rear) `Neighbour`s. Candidates are the other objects on any lane highway-env
+        searches for the query lane (`road.SEARCH_LANES`); s = x - x0(query lane) for all of
+        them (see `road`). As highway-env's loop in list order: front, the smallest s >= the
+        ego's, replaced on s_v <= s_front (the last on ties); rear, the largest s < the ego's,
+        replaced on s_v > s_rear (the first on ties).
     """
-    ego_ids = np.asarray(ego_ids)
-    searched = jnp.asarray(road.SEARCH_LANES)[query_lane]  # (E, Q, L)
-    candidate = jnp.any(searched[:, :, None, :] & on_lanes[None, None], axis=-1)  # (E, Q, O)
-    not_self = np.arange(NUM_OBJECTS)[None, :] != ego_ids[:, None]  # (E, O)
-    candidate = candidate & not_self[:, None, :]
-    x0 = jnp.asarray(road.LANE_X0, objects.x.dtype)[query_lane]  # (E, Q)
-    s_ego = objects.x[ego_ids][:, None] - x0  # (E, Q)
-    s_obj = objects.x[None, None, :] - x0[..., None]  # (E, Q, O)
-    is_front = candidate & (s_ego[..., None] <= s_obj)
-    is_rear = candidate & (s_obj < s_ego[..., None])
-    front_index = NUM_OBJECTS - 1 - jnp.argmin(
-        jnp.where(is_front, s_obj, jnp.inf)[..., ::-1], axis=-1)
-    rear_index = jnp.argmax(jnp.where(is_rear, s_obj, -jnp.inf), axis=-1)
-    ids = jnp.arange(NUM_OBJECTS)
-    front = (ids == front_index[..., None]) & jnp.any(is_front, axis=-1, keepdims=True)
-    rear = (ids == rear_index[..., None]) & jnp.any(is_rear, axis=-1, keepdims=True)
-    return front, rear
+    dtype = objects[0].x.dtype
+    searched = jnp.asarray(SEARCH_BITS)[query_lane]
+    x0 = jnp.asarray(road.LANE_X0, dtype)[query_lane]
+    s_ego = objects[ego_slot].x - x0
+    zero_object = jax.tree.map(jnp.zeros_like, objects[0])
+    found = {"front": [jnp.asarray(jnp.inf, dtype), zero_object, jnp.asarray(-1)],
+             "rear": [jnp.asarray(-jnp.inf, dtype), zero_object, jnp.asarray(-1)]}
+    for slot, other in enumerate(objects):
+        if slot == ego_slot:
+            continue
+        candidate = (searched & other.on_lanes) != 0
+        s_other = other.x - x0
+        s_front, s_rear = found["front"][0], found["rear"][0]
+        replaces = {"front": candidate & (s_ego <= s_other) & (s_other <= s_front),
+                    "rear": candidate & (s_other < s_ego) & (s_other > s_rear)}
+        for side, replace in replaces.items():
+            best_s, best, best_slot = found[side]
+            other_fields = other.replace(is_vehicle=True)  # is_vehicle is carried below
+            found[side] = [
+                jnp.where(replace, s_other, best_s),
+                jax.tree.map(lambda new, old, r=replace: jnp.where(r, new, old), other_fields,
+                             best),
+                jnp.where(replace, slot, best_slot)]
+    return tuple(Neighbour(object=found[side][1], exists=found[side][2] >= 0,
+                           slot=found[side][2]) for side in ("front", "rear"))
 
 
-def desired_gap(ego: Objects, front: Objects):
+def neighbour_is_vehicle(neighbour: Neighbour):
+    """() bool: the neighbour exists and is one of the vehicles (not the obstacle)."""
+    return neighbour.exists & (neighbour.slot != OBSTACLE_SLOT)
+
+
+def desired_gap(ego: RoadObject, front: RoadObject):
     """`IDMVehicle.desired_gap` (projected): d0 + v tau + v dv / (2 sqrt(a b)), m."""
     ab = -COMFORT_ACC_MAX * COMFORT_ACC_MIN
     dv = (ego.vx - front.vx) * ego.dir_x + (ego.vy - front.vy) * ego.dir_y
     return DISTANCE_WANTED + ego.speed * TIME_WANTED + ego.speed * dv / (2 * np.sqrt(ab))
 
 
-def idm_acceleration(ego: Objects, ego_exists, front: Objects, has_front):
+def idm_acceleration(ego: RoadObject, ego_is_vehicle, front: RoadObject, has_front):
     """`IDMVehicle.acceleration(ego, front)`, m/s^2; 0 when there is no ego or it is the obstacle.
 
     The ego's desired speed is clipped to its lane's speed limit (30 m/s on every lane); the
-    gap is along the ego's lane, (x_front - x0) - (x_ego - x0), as `lane_distance_to`.
+    gap is along the ego's lane, (x_front - x0) - (x_ego - x0), as `lane_distance_to`. DELTA = 4
+    and the square are integer powers (multiplications): XLA's `pow` with a float exponent
+    goes through exp and log, several times the cost, for a result that differs from numpy's
+    `power` by rounding only (~1e-16 relative in float64).
     """
     target = jnp.clip(ego.target_speed, 0, sc.SPEED_LIMIT)
     free = COMFORT_ACC_MAX * (
-        1 - jnp.power(jnp.maximum(ego.speed, 0) / jnp.abs(road.not_zero(target)), DELTA))
+        1 - jax.lax.integer_pow(jnp.maximum(ego.speed, 0) / jnp.abs(road.not_zero(target)),
+                                DELTA))
     distance = (front.x - ego.lane_x0) - (ego.x - ego.lane_x0)
-    interaction = COMFORT_ACC_MAX * jnp.power(desired_gap(ego, front) / road.not_zero(distance),
-                                              2)
+    interaction = COMFORT_ACC_MAX * jax.lax.integer_pow(
+        desired_gap(ego, front) / road.not_zero(distance), 2)
     acceleration = jnp.where(has_front, free - interaction, free)
-    return jnp.where(ego_exists & ego.is_vehicle, acceleration, 0.0)
+    return jnp.where(ego_is_vehicle, acceleration, 0.0)
 
 
-def mobil_choice(objects: Objects, on_lanes, ego_ids, lane, target_lane, s, r, front_current):
+def mobil_choice(objects: tuple[RoadObject, ...], ego_slot: int, lane, target_lane, s, r,
+                 current_acceleration):
     """`IDMVehicle.change_lane_policy`'s MOBIL branch: the target lane after a decision.
 
     For each side lane of the current lane, left then right (a later acceptance overrides an
@@ -179,45 +193,39 @@ def mobil_choice(objects: Objects, on_lanes, ego_ids, lane, target_lane, s, r, f
     (timer past LANE_CHANGE_DELAY, on the target lane, not crashed).
 
     Args:
-        objects, on_lanes: as `neighbours`; ego_ids: (E,) static slots.
-        lane, target_lane: (E,) int; s, r: (E, L) the egos' local coordinates on every lane.
-        front_current: (E, O) one-hot front object on the ego's current lane.
+        objects: as `neighbours`; ego_slot: the deciding human's static slot.
+        lane, target_lane: () int; s, r: (9,) the ego's local coordinates on every lane.
+        current_acceleration: () m/s^2, the ego's IDM acceleration behind its current front
+            vehicle (MOBIL's `self_a`).
 
     Returns:
-        (E,) int the target lane after the decision.
+        () int the target lane after the decision.
     """
-    sides = jnp.asarray(road.SIDE_LANES)[lane]  # (E, 2)
-    side_exists = sides >= 0
-    side = jnp.maximum(sides, 0)
-    front_new, rear_new = neighbours(objects, on_lanes, ego_ids, side)  # (E, 2, O)
-    me = objects.slots(ego_ids)
-    me_per_side = me.expand(-1)  # fields (E, 1)
-    new_following_pred_a = idm_acceleration(objects.pick(rear_new), jnp.any(rear_new, -1),
-                                            me_per_side, True)
-    self_pred_a = idm_acceleration(me_per_side, True, objects.pick(front_new),
-                                   jnp.any(front_new, -1))
-    self_a = idm_acceleration(me, True, objects.pick(front_current), jnp.any(front_current, -1))
-    reach = jnp.take_along_axis(road.reachable(s, r), side, axis=-1)
-    moving = ~(jnp.abs(me.speed) < 1)
-    accept = (side_exists & reach & moving[:, None]
-              & ~(new_following_pred_a < -LANE_CHANGE_MAX_BRAKING_IMPOSED)
-              & ~(self_pred_a - self_a[:, None] < LANE_CHANGE_MIN_ACC_GAIN))
-    choice = jnp.where(accept[:, 0], side[:, 0], target_lane)
-    return jnp.where(accept[:, 1], side[:, 1], choice)
+    me = objects[ego_slot]
+    reachable = road.reachable(s, r)  # (9,)
+    choice = target_lane
+    for side in (0, 1):  # left, right
+        side_lane = jnp.asarray(road.SIDE_LANES[:, side])[lane]
+        exists = side_lane >= 0
+        side_lane = jnp.maximum(side_lane, 0)
+        front_new, rear_new = neighbours(objects, ego_slot, side_lane)
+        new_following_pred_a = idm_acceleration(rear_new.object, neighbour_is_vehicle(rear_new),
+                                                me, True)
+        self_pred_a = idm_acceleration(me, True, front_new.object, front_new.exists)
+        accept = (exists & reachable[side_lane] & ~(jnp.abs(me.speed) < 1)
+                  & ~(new_following_pred_a < -LANE_CHANGE_MAX_BRAKING_IMPOSED)
+                  & ~(self_pred_a - current_acceleration < LANE_CHANGE_MIN_ACC_GAIN))
+        choice = jnp.where(accept, side_lane, choice)
+    return choice
 
 
-def abort_conditions(objects: Objects):
-    """The pairwise part of MOBIL's abort rule: (6, 6) bool, [deciding i, other v].
+def aborts_for(me: RoadObject, other: RoadObject):
+    """The pairwise part of MOBIL's abort rule, () bool: `other` is ahead of `me` along me's
+    lane by 0 < d < desired_gap(me, other).
 
-    `change_lane_policy` aborts i's ongoing change when some other vehicle v, not on i's
-    target lane but heading to it, is ahead of i by 0 < d < desired_gap(i, v). This returns
-    v != i and 0 < d < d*; the target comparisons depend on the order of decisions and are
-    made by the caller.
+    `change_lane_policy` aborts an ongoing change when such another vehicle, not on the target
+    lane but heading to it, exists; the target comparisons depend on the order of decisions
+    and are made by the caller.
     """
-    ids = np.arange(sc.NUM_VEHICLES)
-    vehicles = objects.slots(ids)
-    me = vehicles.expand(-1)  # (6, 1)
-    other = vehicles.expand(0)  # (1, 6)
     d = (other.x - me.lane_x0) - (me.x - me.lane_x0)
-    d_star = desired_gap(me, other)
-    return (ids[:, None] != ids[None, :]) & (0 < d) & (d < d_star)
+    return (0 < d) & (d < desired_gap(me, other))

@@ -192,13 +192,14 @@ def jax_road_values(position, heading, road_positions, road_lanes):
            "reachable": road.reachable(s, r), "after_end": road.after_end(s)}
 
     def neighbours(position, lanes):
+        """(6, 10) front and rear slots (-1: none): each ego on its lane, then on lanes 0-8."""
         speed = jnp.full(sc.NUM_VEHICLES, 20.0)
-        ls, lr = road.local_coordinates(position)
         objects = traffic.make_objects(position, jnp.zeros(sc.NUM_VEHICLES), speed, speed, lanes)
-        query = jnp.concatenate([lanes[:, None], jnp.tile(jnp.arange(sc.NUM_LANES), (6, 1))],
-                                axis=1)
-        return traffic.neighbours(objects, traffic.objects_on_lanes(ls, lr),
-                                  np.arange(sc.NUM_VEHICLES), query)
+        found = [[traffic.neighbours(objects, ego, query)
+                  for query in [lanes[ego]] + list(range(sc.NUM_LANES))]
+                 for ego in range(sc.NUM_VEHICLES)]
+        return tuple(jnp.array([[pair[side].slot for pair in row] for row in found])
+                     for side in (0, 1))
 
     out["front"], out["rear"] = jax.jit(jax.vmap(neighbours))(road_positions, road_lanes)
     return {name: np.asarray(value) for name, value in out.items()}
@@ -271,8 +272,9 @@ def test_neighbours_on_random_roads(reference_road, checks):
                 for qi, q in enumerate(lanes):
                     ref_front, ref_rear = road_.neighbour_vehicles(vehicles[ego],
                                                                    sc.LANE_INDICES[q])
-                    for masks, ref in ((checks["front"], ref_front), (checks["rear"], ref_rear)):
-                        got = [everything[i] for i in np.flatnonzero(masks[trial, ego, qi])]
+                    for slots, ref in ((checks["front"], ref_front), (checks["rear"], ref_rear)):
+                        slot = slots[trial, ego, qi]
+                        got = [everything[slot]] if slot >= 0 else []
                         assert got == ([ref] if ref is not None else []), (trial, ego, q)
                         found += ref is not None
     finally:
