@@ -147,15 +147,20 @@ def write_results(result: dict) -> None:
     lines.append("")
     if result.get("notes"):
         lines += [result["notes"], ""]
-    body = "\n".join(lines)
-    text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n\n"
-    if SECTION in text:
-        head, rest = text.split(SECTION, 1)
+    write_section(SECTION, "\n".join(lines))
+
+
+def write_section(section: str, body: str, path: Path = RESULTS) -> None:
+    """Replace the section headed `section` (a "## " line) of `path` with `body` (which starts
+    with that heading), keeping the other sections; append it when absent."""
+    text = path.read_text() if path.exists() else "# Benchmark results\n\n"
+    if section in text:
+        head, rest = text.split(section, 1)
         tail = rest.split("\n## ", 1)
         text = head + body + ("\n## " + tail[1] if len(tail) > 1 else "")
     else:
         text = text.rstrip() + "\n\n" + body
-    RESULTS.write_text(text)
+    path.write_text(text)
 
 
 def main(argv=None) -> None:

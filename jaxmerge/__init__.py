@@ -4,7 +4,8 @@
 - `jaxmerge.reference`: `IntentMergeEnv`, the scenario on highway-env (the reference).
 - `jaxmerge.IntentMerge`: the same scenario as jittable, vmappable JAX functions.
 
-Importing the package registers the gymnasium id ``jaxmerge/IntentMerge-highway-v0``.
+Importing the package registers the gymnasium ids ``jaxmerge/IntentMerge-highway-v0`` (the
+reference) and ``jaxmerge/IntentMerge-v0`` (the JAX simulator, `jaxmerge.gym_adapter`).
 The JAX parts are imported lazily, so using only the reference does not import JAX.
 """
 
@@ -16,6 +17,9 @@ gymnasium.register(
     id="jaxmerge/IntentMerge-highway-v0",
     entry_point="jaxmerge.reference:IntentMergeEnv",
 )
+gymnasium.register(id="jaxmerge/IntentMerge-v0",
+                   entry_point="jaxmerge.gym_adapter:IntentMergeGymEnv",
+                   vector_entry_point="jaxmerge.gym_adapter:IntentMergeVectorEnv")
 
 __all__ = ["CASES", "INTENTS", "TRIGGERS", "EnvParams", "EnvState", "IntentMerge", "Scenario"]
 

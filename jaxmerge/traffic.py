@@ -23,6 +23,7 @@ from flax import struct
 
 from jaxmerge import road
 from jaxmerge import scenario as sc
+from jaxmerge.fusion import materialize
 
 # IDMVehicle's constants.
 ACC_MAX = 6.0  # m/s^2
@@ -90,7 +91,9 @@ def _on_lane_bits(s, r):
 def make_objects(position, heading, speed, target_speed, lane) -> tuple[RoadObject, ...]:
     """The seven objects, in list order, from the vehicles' (6,) fields and the obstacle."""
     dtype = position.dtype
-    cos, sin = jnp.cos(heading), jnp.sin(heading)
+    # Computed once (`fusion`): otherwise XLA evaluates the trigonometry in every consumer of
+    # every field and slot below (measured: 25 transcendental calls per vehicle instead of 2).
+    cos, sin = materialize(jnp.stack([jnp.cos(heading), jnp.sin(heading)]))
     s, r = road.local_coordinates(position)  # (6, 9)
     on_lanes = _on_lane_bits(s, r)
     lane_x0 = jnp.asarray(road.LANE_X0, dtype)[lane]

@@ -1,0 +1,25 @@
+"""A fusion boundary for XLA's CPU backend: compute a value once for all its consumers.
+
+XLA fuses a cheap-looking elementwise producer into every fusion that consumes it, so a value
+read by many consumers is recomputed in each of them: measured on the sub-step, `cos(heading)`
+was evaluated 12 times per vehicle, once per object field and slot that read it, and the
+collision test's per-pair operands about 3 times. `jax.lax.optimization_barrier` does not stop
+this on the CPU backend (XLA removes the barriers before it fuses). A matrix product does:
+XLA never fuses a dot into an elementwise consumer, so the dot's operand and result are each
+computed once and stored.
+
+`materialize` multiplies by the identity matrix: exact for finite values (x * 1 + 0 * y = x,
+with -0 turned into +0), at the cost of a (batch, n) x (n, n) product, n <= 21 here. It is not
+exact for inf or nan (0 * inf = nan contaminates the row), so it takes finite values only.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def materialize(x):
+    """The values of x (..., n) (finite floats), computed once: a fusion boundary for XLA."""
+    identity = jnp.eye(x.shape[-1], dtype=x.dtype)
+    return jnp.matmul(x, identity, precision=jax.lax.Precision.HIGHEST)
