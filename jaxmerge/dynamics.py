@@ -21,6 +21,7 @@ import numpy as np
 
 from jaxmerge import collision, control, kinematics, road, traffic
 from jaxmerge import scenario as sc
+from jaxmerge.fusion import materialize
 from jaxmerge.state import VehicleState
 
 DT = 1.0 / sc.SIMULATION_FREQUENCY  # s
@@ -69,34 +70,33 @@ def decide(vehicles: VehicleState):
     same_road = jnp.asarray(road.LANE_ROAD)[v.lane] == jnp.asarray(road.LANE_ROAD)[followed]
 
     # What each human's decision reads that does not depend on the order of decisions: its
-    # IDM acceleration on its current lane, MOBIL's choice, and the pairwise abort conditions.
-    idm_current, mobil_target, close_ahead = {}, {}, {}
-    for i in HUMANS:
-        front, _ = traffic.neighbours(objects, i, v.lane[i])
-        idm_current[i] = traffic.idm_acceleration(objects[i], True, front.object, front.exists)
-        mobil_target[i] = traffic.mobil_choice(objects, i, v.lane[i], followed[i], s[i], r[i],
-                                               idm_current[i])
-        close_ahead[i] = {j: traffic.aborts_for(objects[i], objects[j])
-                          for j in range(sc.NUM_VEHICLES) if j != i}
-    # The barrier materialises these once: without it XLA fuses the searches into each of the
-    # several consumers of the decisions below and evaluates them several times over
-    # (measured: 4 copies, 1.6x the time of the whole sub-step).
-    idm_current, mobil_target, close_ahead = jax.lax.optimization_barrier(
-        (idm_current, mobil_target, close_ahead))
+    # IDM acceleration on its current lane, MOBIL's choice, and the pairwise abort conditions,
+    # each for the four humans at once and computed once (`fusion`): otherwise XLA evaluates
+    # them again in every reader of the decisions below, and in a loop it cannot vectorise.
+    h = HUMANS
+    me = traffic.select(objects, h)  # fields (4,)
+    front, _ = traffic.neighbours(objects, h, v.lane[h])
+    idm_current = materialize(traffic.idm_acceleration(me, True, front.object, front.exists))
+    mobil_target = materialize(
+        traffic.mobil_choice(objects, h, v.lane[h], followed[h], s[h], r[h], idm_current))
+    everyone = traffic.select(objects, np.arange(sc.NUM_VEHICLES))
+    close_ahead = traffic.aborts_for(me.expand(-1), everyone.expand(0))  # (4, 6)
+    close_ahead = materialize(close_ahead.astype(jnp.int32)) > 0
 
     # Decisions in list order: the AVs' targets are the followed ones; the humans' abort rule
     # reads the targets of slots < i as already decided in this pass and of slots > i as they
     # were before it.
     targets = [followed[i] if i in AVS else v.target_lane[i] for i in range(sc.NUM_VEHICLES)]
-    for i in HUMANS:
+    for k, i in enumerate(h):
         new_target = followed[i]
         abort = jnp.zeros((), bool)
-        for j, ahead in close_ahead[i].items():
-            heading_there = (v.lane[j] != new_target) & (targets[j] == new_target)
-            abort = abort | (heading_there & ahead)
+        for j in range(sc.NUM_VEHICLES):
+            if j != i:
+                heading_there = (v.lane[j] != new_target) & (targets[j] == new_target)
+                abort = abort | (heading_there & close_ahead[k, j])
         changing = acts[i] & ~on_target[i] & same_road[i]
         new_target = jnp.where(changing & abort, v.lane[i], new_target)
-        targets[i] = jnp.where(fires[i], mobil_target[i], new_target)
+        targets[i] = jnp.where(fires[i], mobil_target[k], new_target)
     targets = jnp.stack(targets)
 
     # Low-level commands on the final targets.
@@ -107,14 +107,12 @@ def decide(vehicles: VehicleState):
     speed_command = control.speed_control(v.target_speed, v.speed)
 
     # Humans: IDM on the current lane, and on the target lane while changing lanes.
-    acceleration = [speed_command[i] for i in AVS]
-    for i in HUMANS:
-        front, _ = traffic.neighbours(objects, i, targets[i])
-        idm_target = traffic.idm_acceleration(objects[i], True, front.object, front.exists)
-        idm = jnp.where(v.lane[i] != targets[i], jnp.minimum(idm_current[i], idm_target),
-                        idm_current[i])
-        acceleration.append(jnp.clip(idm, -traffic.ACC_MAX, traffic.ACC_MAX))
-    return v.replace(target_lane=targets, timer=timer), steering, jnp.stack(acceleration)
+    front, _ = traffic.neighbours(objects, h, targets[h])
+    idm_target = traffic.idm_acceleration(me, True, front.object, front.exists)
+    idm = jnp.where(v.lane[h] != targets[h], jnp.minimum(idm_current, idm_target), idm_current)
+    idm = materialize(jnp.clip(idm, -traffic.ACC_MAX, traffic.ACC_MAX))
+    acceleration = jnp.concatenate([speed_command[AVS], idm])
+    return v.replace(target_lane=targets, timer=timer), steering, acceleration
 
 
 def substep(vehicles: VehicleState) -> VehicleState:

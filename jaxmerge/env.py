@@ -187,16 +187,16 @@ class IntentMerge:
         """AV 1's front and rear neighbours on its lane, and the gaps to them (m)."""
         v = vehicles
         objects = traffic.make_objects(v.position, v.heading, v.speed, v.target_speed, v.lane)
-        front, rear = traffic.neighbours(objects, 0, v.lane[0])
+        front, rear = traffic.neighbours(objects, [0], v.lane[:1])
         me = objects[0]
         x0 = me.lane_x0
         gaps = {
-            "front_gap": (front.object.x - x0) - (me.x - x0),
-            "rear_gap": -((rear.object.x - x0) - (me.x - x0)),
-            "front_speed": front.object.speed,
-            "rear_speed": rear.object.speed,
+            "front_gap": (front.object.x[0] - x0) - (me.x - x0),
+            "rear_gap": -((rear.object.x[0] - x0) - (me.x - x0)),
+            "front_speed": front.object.speed[0],
+            "rear_speed": rear.object.speed[0],
         }
-        return front.exists, rear.exists, gaps
+        return front.exists[0], rear.exists[0], gaps
 
     def step(self, key, state: EnvState, action, params: EnvParams):
         """One policy step with auto-reset. Returns (obs, state, reward, terminated, truncated,

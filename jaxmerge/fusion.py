@@ -3,7 +3,8 @@
 XLA fuses a cheap-looking elementwise producer into every fusion that consumes it, so a value
 read by many consumers is recomputed in each of them: measured on the sub-step, `cos(heading)`
 was evaluated 12 times per vehicle, once per object field and slot that read it, and the
-collision test's per-pair operands about 3 times. `jax.lax.optimization_barrier` does not stop
+lane decisions of the humans (a chain of ~1,700 operations) 7 times, once in each reader of
+the target lanes. `jax.lax.optimization_barrier` does not stop
 this on the CPU backend (XLA removes the barriers before it fuses). A matrix product does:
 XLA never fuses a dot into an elementwise consumer, so the dot's operand and result are each
 computed once and stored.
@@ -20,6 +21,13 @@ import jax.numpy as jnp
 
 
 def materialize(x):
-    """The values of x (..., n) (finite floats), computed once: a fusion boundary for XLA."""
+    """The values of x (..., n), computed once: a fusion boundary for XLA.
+
+    Args:
+        x: finite floats, or integers of magnitude below 2**24 (passed through float32,
+            which holds them exactly).
+    """
+    if jnp.issubdtype(x.dtype, jnp.integer):
+        return materialize(x.astype(jnp.float32)).astype(x.dtype)
     identity = jnp.eye(x.shape[-1], dtype=x.dtype)
     return jnp.matmul(x, identity, precision=jax.lax.Precision.HIGHEST)

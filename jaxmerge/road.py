@@ -166,12 +166,30 @@ def closest_lane(position, heading):
 
     Minimises |r| + max(s - length, 0) + max(-s, 0) + |wrap_to_pi(heading - lane heading)|
     over the nine lanes; the first minimum wins, as numpy's argmin.
+
+    Written as a running minimum over the lanes, each lane's distance computed on its own
+    (...,) arrays: XLA's CPU backend vectorises that, where a (..., 9) array and its argmin
+    reduction (strided, variadic) cost 3.6 ms of a 20 ms sub-step at 4096 envs.
     """
-    s, r = local_coordinates(position)
-    angle = jnp.abs(wrap_to_pi(heading[..., None] - lane_heading_at(s)))
-    distance = (jnp.abs(r) + jnp.maximum(s - LANE_LENGTH, 0.0) + jnp.maximum(0.0 - s, 0.0)
-                + 1.0 * angle)
-    return jnp.argmin(distance, axis=-1).astype(jnp.int32)
+    x, y = position[..., 0], position[..., 1]
+    best = best_lane = None
+    for lane in range(NUM_LANES):
+        s = x - LANE_X0[lane]
+        r = y - LANE_Y0[lane]
+        lane_heading = 0.0
+        if lane == SINE_LANE:
+            r = r - sine_offset(s)
+            lane_heading = sine_heading(s)
+        angle = jnp.abs(wrap_to_pi(heading - lane_heading))
+        distance = (jnp.abs(r) + jnp.maximum(s - LANE_LENGTH[lane], 0.0)
+                    + jnp.maximum(0.0 - s, 0.0) + 1.0 * angle)
+        if best is None:
+            best, best_lane = distance, jnp.zeros(distance.shape, jnp.int32)
+        else:  # strict '<': the first minimum wins
+            closer = distance < best
+            best = jnp.where(closer, distance, best)
+            best_lane = jnp.where(closer, lane, best_lane)
+    return best_lane
 
 
 def on_lane(s, r, margin: float = 0.0):

@@ -1,15 +1,16 @@
 """highway-env's human drivers: IDM, MOBIL, neighbour search (vehicle/behavior.py, road/road.py).
 
 The road's objects are the six vehicles plus the obstacle (slot 6), as `Road.vehicles +
-Road.objects`, held as a tuple of seven `RoadObject`s whose fields are scalars, and every
-search over them is a Python loop over the slots, in list order, as highway-env's loops run.
+Road.objects`, held as a tuple of seven `RoadObject`s whose fields are scalars. A neighbour
+search runs highway-env's loop over the objects in list order, unrolled, for several egos at
+once (arrays over the egos); the found object's fields are carried through the loop.
 
-Why scalars and unrolled loops: under `jax.vmap` a per-environment scalar becomes an array of
-shape (batch,), and XLA's CPU backend compiles chains of elementwise operations on such arrays
-into long vectorised loops. The same search written over small per-environment axes (masks of
-shape (egos, lanes, objects), reductions over the seven objects) becomes arrays of shape
-(batch, 6, 2, 7) whose short minor axes defeat vectorisation: measured, the unrolled search was
-about 3x faster at 4096 environments (benchmarks/RESULTS.md).
+Why this shape: under `jax.vmap` an environment's scalar becomes a (batch,) array and its
+(E,) array a (batch, E) one, and XLA's CPU backend compiles chains of elementwise operations
+on those into vectorised loops. Masks over (egos, lanes, objects) with reductions over the
+seven objects, the first version, cost 3x as much; stacking per-ego scalars computed apart
+costs 5x (XLA evaluates a concatenation element by element, without vectorising).
+See `fusion` for the other trap, recomputation.
 
 Functions here are written for one environment (batch with `jax.vmap`).
 """
@@ -52,12 +53,11 @@ SEARCH_BITS = np.array([int(np.sum(LANE_BITS[row])) for row in road.SEARCH_LANES
 
 @struct.dataclass
 class RoadObject:
-    """What the traffic models read of one object; every field is a scalar.
+    """What the traffic models read of an object, or of several objects (fields of one shape).
 
     x (m); vx, vy (m/s), `Vehicle.velocity` = speed (cos h, sin h); dir_x, dir_y,
     `direction`; speed, target_speed (m/s); lane_x0 (m), x0 of the object's current lane;
-    on_lanes: int32 bit mask of the lanes the object is on (`on_lane(margin=1)`); is_vehicle
-    (False for the obstacle, which IDM treats as no ego at all, and which stands still).
+    on_lanes: int32 bit mask of the lanes the object is on (`on_lane(margin=1)`).
     """
 
     x: jnp.ndarray
@@ -69,17 +69,25 @@ class RoadObject:
     target_speed: jnp.ndarray
     lane_x0: jnp.ndarray
     on_lanes: jnp.ndarray
-    is_vehicle: bool = struct.field(pytree_node=False, default=True)
+
+    def expand(self, axis: int) -> RoadObject:
+        """Insert a broadcast axis into every field."""
+        return jax.tree.map(lambda field: jnp.expand_dims(field, axis), self)
 
 
 @struct.dataclass
 class Neighbour:
-    """The result of a neighbour search: the object found (its fields; zeros when there is
-    none), whether there is one, and its slot (-1 when none)."""
+    """The result of a neighbour search, per ego: the object found (its fields; zeros when
+    there is none), whether there is one, and its slot (-1 when none)."""
 
     object: RoadObject
     exists: jnp.ndarray
     slot: jnp.ndarray
+
+    @property
+    def is_vehicle(self):
+        """Whether the neighbour exists and is a vehicle (not the obstacle)."""
+        return self.exists & (self.slot != OBSTACLE_SLOT)
 
 
 def _on_lane_bits(s, r):
@@ -89,7 +97,8 @@ def _on_lane_bits(s, r):
 
 
 def make_objects(position, heading, speed, target_speed, lane) -> tuple[RoadObject, ...]:
-    """The seven objects, in list order, from the vehicles' (6,) fields and the obstacle."""
+    """The seven objects, in list order, from the vehicles' (6,) fields and the obstacle;
+    every field a scalar."""
     dtype = position.dtype
     # Computed once (`fusion`): otherwise XLA evaluates the trigonometry in every consumer of
     # every field and slot below (measured: 25 transcendental calls per vehicle instead of 2).
@@ -107,55 +116,52 @@ def make_objects(position, heading, speed, target_speed, lane) -> tuple[RoadObje
     obstacle = RoadObject(
         x=obstacle_position[0], vx=zero, vy=zero, dir_x=jnp.ones((), dtype), dir_y=zero,
         speed=zero, target_speed=zero, lane_x0=jnp.asarray(road.LANE_X0[OBSTACLE_LANE], dtype),
-        on_lanes=_on_lane_bits(*road.local_coordinates(obstacle_position)), is_vehicle=False)
+        on_lanes=_on_lane_bits(*road.local_coordinates(obstacle_position)))
     return vehicles + (obstacle,)
 
 
-def neighbours(objects: tuple[RoadObject, ...], ego_slot: int, query_lane):
-    """`Road.neighbour_vehicles(vehicle, lane)` with connected lanes.
+def select(objects: tuple[RoadObject, ...], slots) -> RoadObject:
+    """The objects at static slots (E,), as one RoadObject with fields (E,)."""
+    return jax.tree.map(lambda *fields: jnp.stack(fields),
+                        *[objects[slot] for slot in slots])
+
+
+def neighbours(objects: tuple[RoadObject, ...], ego_slots, query_lane):
+    """`Road.neighbour_vehicles(vehicle, lane)` with connected lanes, for E egos at once.
 
     Args:
         objects: the road's seven objects, from `make_objects`.
-        ego_slot: the ego vehicle's static slot.
-        query_lane: () int lane id to search.
+        ego_slots: (E,) the egos' static slots.
+        query_lane: (E,) int lane ids to search, per ego.
 
     Returns:
-        (front, rear) `Neighbour`s. Candidates are the other objects on any lane highway-env
-        searches for the query lane (`road.SEARCH_LANES`); s = x - x0(query lane) for all of
-        them (see `road`). As highway-env's loop in list order: front, the smallest s >= the
-        ego's, replaced on s_v <= s_front (the last on ties); rear, the largest s < the ego's,
-        replaced on s_v > s_rear (the first on ties).
+        (front, rear) `Neighbour`s, fields (E,). Candidates are the other objects on any lane
+        highway-env searches for the query lane (`road.SEARCH_LANES`); s = x - x0(query lane)
+        for all of them (see `road`). As highway-env's loop in list order: front, the
+        smallest s >= the ego's, replaced on s_v <= s_front (the last on ties); rear, the
+        largest s < the ego's, replaced on s_v > s_rear (the first on ties).
     """
+    ego_slots = np.asarray(ego_slots)
     dtype = objects[0].x.dtype
-    searched = jnp.asarray(SEARCH_BITS)[query_lane]
-    x0 = jnp.asarray(road.LANE_X0, dtype)[query_lane]
-    s_ego = objects[ego_slot].x - x0
-    zero_object = jax.tree.map(jnp.zeros_like, objects[0])
-    found = {"front": [jnp.asarray(jnp.inf, dtype), zero_object, jnp.asarray(-1)],
-             "rear": [jnp.asarray(-jnp.inf, dtype), zero_object, jnp.asarray(-1)]}
+    searched = jnp.asarray(SEARCH_BITS)[query_lane]  # (E,)
+    x0 = jnp.asarray(road.LANE_X0, dtype)[query_lane]  # (E,)
+    s_ego = select(objects, ego_slots).x - x0
+    nothing = jax.tree.map(lambda field: jnp.zeros(ego_slots.shape, field.dtype), objects[0])
+    none = jnp.full(ego_slots.shape, -1)
+    front = [jnp.full(ego_slots.shape, jnp.inf, dtype), nothing, none]  # s, object, slot
+    rear = [jnp.full(ego_slots.shape, -jnp.inf, dtype), nothing, none]
     for slot, other in enumerate(objects):
-        if slot == ego_slot:
-            continue
-        candidate = (searched & other.on_lanes) != 0
+        candidate = ((searched & other.on_lanes) != 0) & (ego_slots != slot)
         s_other = other.x - x0
-        s_front, s_rear = found["front"][0], found["rear"][0]
-        replaces = {"front": candidate & (s_ego <= s_other) & (s_other <= s_front),
-                    "rear": candidate & (s_other < s_ego) & (s_other > s_rear)}
-        for side, replace in replaces.items():
-            best_s, best, best_slot = found[side]
-            other_fields = other.replace(is_vehicle=True)  # is_vehicle is carried below
-            found[side] = [
-                jnp.where(replace, s_other, best_s),
-                jax.tree.map(lambda new, old, r=replace: jnp.where(r, new, old), other_fields,
-                             best),
-                jnp.where(replace, slot, best_slot)]
-    return tuple(Neighbour(object=found[side][1], exists=found[side][2] >= 0,
-                           slot=found[side][2]) for side in ("front", "rear"))
-
-
-def neighbour_is_vehicle(neighbour: Neighbour):
-    """() bool: the neighbour exists and is one of the vehicles (not the obstacle)."""
-    return neighbour.exists & (neighbour.slot != OBSTACLE_SLOT)
+        for found, replace in (
+                (front, candidate & (s_ego <= s_other) & (s_other <= front[0])),
+                (rear, candidate & (s_other < s_ego) & (s_other > rear[0]))):
+            found[:] = [jnp.where(replace, s_other, found[0]),
+                        jax.tree.map(lambda new, old, r=replace: jnp.where(r, new, old), other,
+                                     found[1]),
+                        jnp.where(replace, slot, found[2])]
+    return tuple(Neighbour(object=obj, exists=slot >= 0, slot=slot)
+                 for _, obj, slot in (front, rear))
 
 
 def desired_gap(ego: RoadObject, front: RoadObject):
@@ -185,9 +191,9 @@ def idm_acceleration(ego: RoadObject, ego_is_vehicle, front: RoadObject, has_fro
     return jnp.where(ego_is_vehicle, acceleration, 0.0)
 
 
-def mobil_choice(objects: tuple[RoadObject, ...], ego_slot: int, lane, target_lane, s, r,
+def mobil_choice(objects: tuple[RoadObject, ...], ego_slots, lane, target_lane, s, r,
                  current_acceleration):
-    """`IDMVehicle.change_lane_policy`'s MOBIL branch: the target lane after a decision.
+    """`IDMVehicle.change_lane_policy`'s MOBIL branch: the target lanes after a decision.
 
     For each side lane of the current lane, left then right (a later acceptance overrides an
     earlier one): the lane is reachable, the ego moves (|v| >= 1 m/s), the new follower's
@@ -196,26 +202,26 @@ def mobil_choice(objects: tuple[RoadObject, ...], ego_slot: int, lane, target_la
     (timer past LANE_CHANGE_DELAY, on the target lane, not crashed).
 
     Args:
-        objects: as `neighbours`; ego_slot: the deciding human's static slot.
-        lane, target_lane: () int; s, r: (9,) the ego's local coordinates on every lane.
-        current_acceleration: () m/s^2, the ego's IDM acceleration behind its current front
-            vehicle (MOBIL's `self_a`).
+        objects: as `neighbours`; ego_slots: (E,) the deciding humans' static slots.
+        lane, target_lane: (E,) int; s, r: (E, 9) the egos' local coordinates on every lane.
+        current_acceleration: (E,) m/s^2, the egos' IDM accelerations behind their current
+            front vehicles (MOBIL's `self_a`).
 
     Returns:
-        () int the target lane after the decision.
+        (E,) int the target lanes after the decision.
     """
-    me = objects[ego_slot]
-    reachable = road.reachable(s, r)  # (9,)
+    me = select(objects, ego_slots)
+    reachable = road.reachable(s, r)  # (E, 9)
     choice = target_lane
     for side in (0, 1):  # left, right
         side_lane = jnp.asarray(road.SIDE_LANES[:, side])[lane]
         exists = side_lane >= 0
         side_lane = jnp.maximum(side_lane, 0)
-        front_new, rear_new = neighbours(objects, ego_slot, side_lane)
-        new_following_pred_a = idm_acceleration(rear_new.object, neighbour_is_vehicle(rear_new),
-                                                me, True)
+        front_new, rear_new = neighbours(objects, ego_slots, side_lane)
+        new_following_pred_a = idm_acceleration(rear_new.object, rear_new.is_vehicle, me, True)
         self_pred_a = idm_acceleration(me, True, front_new.object, front_new.exists)
-        accept = (exists & reachable[side_lane] & ~(jnp.abs(me.speed) < 1)
+        reach = jnp.take_along_axis(reachable, side_lane[:, None], axis=-1)[:, 0]
+        accept = (exists & reach & ~(jnp.abs(me.speed) < 1)
                   & ~(new_following_pred_a < -LANE_CHANGE_MAX_BRAKING_IMPOSED)
                   & ~(self_pred_a - current_acceleration < LANE_CHANGE_MIN_ACC_GAIN))
         choice = jnp.where(accept, side_lane, choice)
@@ -223,8 +229,8 @@ def mobil_choice(objects: tuple[RoadObject, ...], ego_slot: int, lane, target_la
 
 
 def aborts_for(me: RoadObject, other: RoadObject):
-    """The pairwise part of MOBIL's abort rule, () bool: `other` is ahead of `me` along me's
-    lane by 0 < d < desired_gap(me, other).
+    """The pairwise part of MOBIL's abort rule, bool (broadcast of the fields' shapes): `other`
+    is ahead of `me` along me's lane by 0 < d < desired_gap(me, other).
 
     `change_lane_policy` aborts an ongoing change when such another vehicle, not on the target
     lane but heading to it, exists; the target comparisons depend on the order of decisions

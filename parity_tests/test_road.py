@@ -195,11 +195,10 @@ def jax_road_values(position, heading, road_positions, road_lanes):
         """(6, 10) front and rear slots (-1: none): each ego on its lane, then on lanes 0-8."""
         speed = jnp.full(sc.NUM_VEHICLES, 20.0)
         objects = traffic.make_objects(position, jnp.zeros(sc.NUM_VEHICLES), speed, speed, lanes)
-        found = [[traffic.neighbours(objects, ego, query)
-                  for query in [lanes[ego]] + list(range(sc.NUM_LANES))]
-                 for ego in range(sc.NUM_VEHICLES)]
-        return tuple(jnp.array([[pair[side].slot for pair in row] for row in found])
-                     for side in (0, 1))
+        egos = np.arange(sc.NUM_VEHICLES)
+        found = [traffic.neighbours(objects, egos, query)
+                 for query in [lanes] + [jnp.full(sc.NUM_VEHICLES, q) for q in range(9)]]
+        return tuple(jnp.stack([pair[side].slot for pair in found], axis=1) for side in (0, 1))
 
     out["front"], out["rear"] = jax.jit(jax.vmap(neighbours))(road_positions, road_lanes)
     return {name: np.asarray(value) for name, value in out.items()}
