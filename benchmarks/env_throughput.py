@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxmerge
+from jaxmerge import dynamics
 from jaxmerge.reference import IntentMergeEnv
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -89,6 +90,59 @@ def time_jax(n_envs: int, steps: int, repeats: int) -> dict:
             "seconds": times, "steps_per_s": n_envs * steps / statistics.median(times)}
 
 
+def substep_arithmetic(n_envs: int, repeats: int) -> dict:
+    """What one vmapped sub-step costs in operations, and what that arithmetic alone allows.
+
+    XLA's cost analysis of the compiled sub-step at `n_envs` counts its operations (every
+    elementwise op, compares and selects included, as XLA executes them) and its
+    transcendental calls; the elementwise rate of this CPU is measured on a long fused chain
+    of multiply-adds over as many values as the sub-step has vehicles, in the same process.
+    The floor is the operation count over that rate (transcendentals counted at the measured
+    cost of `sin`); measured / floor says how far the sub-step is from its own arithmetic.
+    """
+    env = jaxmerge.IntentMerge()
+    _, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
+        jax.random.split(jax.random.key(0), n_envs), env.default_params)
+    substep = jax.jit(jax.vmap(dynamics.substep)).lower(state.vehicles).compile()
+    cost = substep.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    vehicles = n_envs * jaxmerge.scenario.NUM_VEHICLES
+
+    def median_seconds(fn, arg):
+        jax.block_until_ready(fn(arg))  # warm-up (and compilation of the jitted chains)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(arg))
+            times.append(time.perf_counter() - start)
+        return statistics.median(times)
+
+    chain_length = 256
+
+    def fma_chain(x):
+        for _ in range(chain_length):
+            x = x * 0.999 + 0.001
+        return x
+
+    def sin_chain(x):
+        for _ in range(chain_length // 8):
+            x = jnp.sin(x)
+        return x
+
+    values = jnp.linspace(0.0, 1.0, vehicles, dtype=jnp.float32)
+    fma_rate = 2 * chain_length * vehicles / median_seconds(jax.jit(fma_chain), values)
+    sin_rate = (chain_length // 8) * vehicles / median_seconds(jax.jit(sin_chain), values)
+    measured = median_seconds(substep, state.vehicles)
+    floor = cost["flops"] / fma_rate + cost.get("transcendentals", 0.0) / sin_rate
+    return {"n_envs": n_envs,
+            "ops_per_vehicle": cost["flops"] / vehicles,
+            "transcendentals_per_vehicle": cost.get("transcendentals", 0.0) / vehicles,
+            "elementwise_ops_per_s": fma_rate, "sin_per_s": sin_rate,
+            "substep_s": measured, "floor_s": floor,
+            "floor_agent_steps_per_s": n_envs / (jaxmerge.scenario.SUBSTEPS * floor),
+            "substep_agent_steps_per_s": n_envs / (jaxmerge.scenario.SUBSTEPS * measured)}
+
+
 def time_reference(steps: int) -> dict:
     """Agent steps/s of the highway-env reference, resets included."""
     env = IntentMergeEnv()
@@ -145,6 +199,21 @@ def write_results(result: dict) -> None:
     for name, value in result["ratios"].items():
         lines.append(f"- {name}: {value:,.1f}x")
     lines.append("")
+    arithmetic = result.get("arithmetic")
+    if arithmetic:
+        lines += [
+            f"The sub-step's arithmetic, at n_envs = {arithmetic['n_envs']} "
+            "(`substep_arithmetic`): XLA's cost analysis of the compiled sub-step counts "
+            f"{arithmetic['ops_per_vehicle']:,.0f} operations and "
+            f"{arithmetic['transcendentals_per_vehicle']:.0f} transcendental calls per vehicle "
+            "(every elementwise op as XLA runs it, compares and selects included). This CPU "
+            f"ran fused multiply-adds at {arithmetic['elementwise_ops_per_s'] / 1e9:.1f} "
+            f"Gop/s and `sin` at {arithmetic['sin_per_s'] / 1e9:.2f} G/s in the same process, "
+            f"so the arithmetic alone allows one sub-step in {arithmetic['floor_s'] * 1e3:.2f} "
+            f"ms, {arithmetic['floor_agent_steps_per_s']:,.0f} agent steps/s; the sub-step "
+            f"measured {arithmetic['substep_s'] * 1e3:.2f} ms "
+            f"({arithmetic['substep_agent_steps_per_s']:,.0f} agent steps/s from sub-steps "
+            f"alone), {arithmetic['substep_s'] / arithmetic['floor_s']:.1f}x its floor.", ""]
     if result.get("notes"):
         lines += [result["notes"], ""]
     write_section(SECTION, "\n".join(lines))
@@ -172,9 +241,11 @@ def main(argv=None) -> None:
     parser.add_argument("--reference-steps", type=int, default=300)
     parser.add_argument("--envpool-n-envs", type=int, nargs="+", default=[256, 4096])
     parser.add_argument("--envpool-threads", type=int, default=2)
+    parser.add_argument("--arithmetic-n-envs", type=int, default=4096,
+                        help="batch of the sub-step's operation count and arithmetic floor")
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
-    if min(args.n_envs) < 1:
+    if min(args.n_envs) < 1 or args.arithmetic_n_envs < 1:
         parser.error("--n-envs must be >= 1")
 
     dtype = str(jnp.asarray(0.0).dtype)
@@ -193,6 +264,13 @@ def main(argv=None) -> None:
         result["jax"].append(row)
         print(f"jaxmerge n_envs={n_envs}: {row['steps_per_s']:,.0f} steps/s "
               f"(compile {row['compile_s']:.1f} s)", flush=True)
+
+    result["arithmetic"] = substep_arithmetic(args.arithmetic_n_envs, max(args.repeats, 5))
+    arithmetic = result["arithmetic"]
+    print(f"sub-step: {arithmetic['ops_per_vehicle']:,.0f} ops and "
+          f"{arithmetic['transcendentals_per_vehicle']:.0f} transcendentals per vehicle; "
+          f"floor {arithmetic['floor_agent_steps_per_s']:,.0f} agent steps/s, measured "
+          f"{arithmetic['substep_agent_steps_per_s']:,.0f} (sub-steps alone)", flush=True)
 
     at_4096 = next((row for row in result["jax"] if row["n_envs"] == 4096), None)
     result["ratios"] = {}

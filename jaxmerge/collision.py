@@ -21,11 +21,11 @@ Written for one environment (batch with `jax.vmap`).
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.fusion import materialize
 from jaxmerge.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH
 
 OBSTACLE_LENGTH = 2.0  # m, `RoadObject.LENGTH`
@@ -83,10 +83,9 @@ def pair_tests(position, heading, speed, dt: float):
     Every quantity is a (P,) array of scalars (no trailing vector axes), so that XLA's CPU
     backend fuses the whole test into a few vectorised loops over the batch.
     """
-    # The barrier materialises the per-object values once: without it XLA fuses the
-    # trigonometry into every pair's consumer and evaluates it 21 times over.
-    cos, sin, position, speed = jax.lax.optimization_barrier(
-        (jnp.cos(heading), jnp.sin(heading), position, speed))
+    # Computed once (`fusion`): otherwise XLA evaluates the trigonometry in the consumers of
+    # every pair (measured: 49 transcendental calls per environment instead of 35).
+    cos, sin = materialize(jnp.stack([jnp.cos(heading), jnp.sin(heading)]))
     ax_, bx = _pairs(position[..., 0])
     ay, by = _pairs(position[..., 1])
     ac, bc = _pairs(cos)
