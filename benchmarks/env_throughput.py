@@ -34,6 +34,7 @@ from jaxmerge.reference import IntentMergeEnv
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 RAW = Path(__file__).with_name("env_throughput.json")
+PLOT = Path(__file__).with_name("env_throughput.png")
 SECTION = "## Environment throughput"
 
 
@@ -195,7 +196,8 @@ def write_results(result: dict) -> None:
                      f"{row['steps_per_s']:,.0f} | - |")
     if not result["envpool"]:
         lines.append("| EnvPool C++ `merge-v0` | - | not installed | - |")
-    lines += ["", "Ratios at n_envs = 4096 (same run):", ""]
+    lines += ["", f"![Agent steps per second against n_envs]({PLOT.name})", "",
+              "Ratios at n_envs = 4096 (same run):", ""]
     for name, value in result["ratios"].items():
         lines.append(f"- {name}: {value:,.1f}x")
     lines.append("")
@@ -217,6 +219,33 @@ def write_results(result: dict) -> None:
     if result.get("notes"):
         lines += [result["notes"], ""]
     write_section(SECTION, "\n".join(lines))
+
+
+def plot_results(result: dict, path: Path = PLOT) -> Path:
+    """Agent steps/s against n_envs, log-log: jaxmerge's curve, EnvPool's points, highway-env's
+    line, all from the same run."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.5), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    jax_rows = result["jax"]
+    ax.plot([row["n_envs"] for row in jax_rows], [row["steps_per_s"] for row in jax_rows],
+            "o-", color="tab:green", label="jaxmerge (JAX, vmap, CPU)")
+    if result["envpool"]:
+        ax.plot([row["n_envs"] for row in result["envpool"]],
+                [row["steps_per_s"] for row in result["envpool"]], "s", color="tab:blue",
+                label="EnvPool C++ merge-v0")
+    ax.axhline(result["reference"]["steps_per_s"], color="tab:red", ls="--",
+               label="highway-env reference (1 env)")
+    ax.set(xscale="log", yscale="log", xlabel="parallel environments",
+           ylabel="agent steps / s (15 sub-steps each)",
+           title=f"Throughput, {result['date']}, {result['machine'].split(',')[0]}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.savefig(path, dpi=120)
+    return path
 
 
 def write_section(section: str, body: str, path: Path = RESULTS) -> None:
@@ -285,7 +314,8 @@ def main(argv=None) -> None:
     if not args.no_write:
         RAW.write_text(json.dumps(result, indent=2))
         write_results(result)
-        print(f"wrote {RESULTS} and {RAW}")
+        plot_results(result)
+        print(f"wrote {RESULTS}, {RAW} and {PLOT}")
 
 
 if __name__ == "__main__":
