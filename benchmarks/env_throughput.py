@@ -216,8 +216,6 @@ def write_results(result: dict) -> None:
             f"measured {arithmetic['substep_s'] * 1e3:.2f} ms "
             f"({arithmetic['substep_agent_steps_per_s']:,.0f} agent steps/s from sub-steps "
             f"alone), {arithmetic['substep_s'] / arithmetic['floor_s']:.1f}x its floor.", ""]
-    if result.get("notes"):
-        lines += [result["notes"], ""]
     write_section(SECTION, "\n".join(lines))
 
 
