@@ -190,12 +190,14 @@ def test_fast_preset_keeps_updates_and_target_rhythm_across_n_envs():
     assert ref.gradient_steps == presets.FAST_GRADIENT_STEPS
     assert ref.target_every == presets.FAST_TARGET_EVERY
     assert ref.batch_size == big.batch_size == presets.FAST_BATCH_SIZE
-    # 4096 envs: fewer, fatter iterations; about the same updates; the target copied once per
-    # iteration (SB3 copies at most once per env step).
+    # 4096 envs: fewer, fatter iterations; about the same updates; the target copied after as
+    # many updates as at 16 envs, inside the training call (an iteration holds several periods).
     assert big.num_iterations == presets.FAST_MIN_ITERATIONS
     assert big.total_steps >= ref.total_steps
     assert abs(big.num_updates - ref.num_updates) <= 0.05 * ref.num_updates
-    assert big.target_every == 1
+    period = presets.FAST_TARGET_EVERY * presets.FAST_GRADIENT_STEPS
+    assert big.gradient_steps > period and big.target_update_gradient_steps == period
+    assert ref.target_update_gradient_steps == small.target_update_gradient_steps == 0
     assert big.buffer_rows == presets.FAST_MIN_BUFFER_ROWS
 
 

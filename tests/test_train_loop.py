@@ -125,6 +125,30 @@ def test_updates_targets_and_exploration_follow_sb3_timing(env, trained):
             assert not leaves_equal(state.params, before.params)
 
 
+@pytest.mark.parametrize("every, steps", [(3, 3), (6, 3), (4, 6)])
+def test_target_copies_counted_in_gradient_steps(env, every, steps):
+    """With `target_update_gradient_steps`, the target is the online network as it was after
+    each multiple of `every` updates, counted across training calls."""
+    config = CONFIG.replace(gradient_steps=steps, target_update_gradient_steps=every)
+    trainer = Trainer(config, env)
+    step = jax.jit(trainer.step)
+    state = trainer.init(jax.random.key(5))
+    first = config.learning_starts // config.n_envs
+    for t in range(first + 4):
+        before = state
+        state, _ = step(state, jnp.int32(t))
+        done = int(state.num_updates)
+        if t < first:  # no update yet: the target is the initial network
+            assert leaves_equal(state.target_params, state.params)
+        elif done % every == 0:  # the last update of this call was a multiple of every
+            assert leaves_equal(state.target_params, state.params)
+        elif done // every == (done - steps) // every:  # no multiple inside this call
+            assert leaves_equal(state.target_params, before.target_params)
+        else:  # a copy inside the call, then more updates
+            assert not leaves_equal(state.target_params, before.target_params)
+            assert not leaves_equal(state.target_params, state.params)
+
+
 def test_stored_transitions_keep_final_obs_and_only_termination_as_done(trained):
     """Time (obs[LENGTH] * MAX_STEPS) must advance by one from obs to next_obs in every stored
     transition: a finished episode's s' is its last obs, not the reset's. Truncations are not

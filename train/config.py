@@ -20,6 +20,10 @@ from typing import Any
 
 PRESETS = ("paper", "fast")
 
+# Fields added after the first config.json / checkpoint files were written, with the value that
+# those runs had (they behaved as these defaults do).
+ADDED_FIELDS = {"target_update_gradient_steps": 0}
+
 
 @dataclasses.dataclass(frozen=True)
 class DQNConfig:
@@ -38,6 +42,9 @@ class DQNConfig:
         gradient_steps: gradient steps per training call, each on a fresh batch.
         target_update_interval: transitions between hard copies of the online parameters to the
             target network (SB3: every `max(target_update_interval // n_envs, 1)` iterations).
+        target_update_gradient_steps: if > 0, copy the target every this many gradient steps
+            instead, inside the training call (not SB3, whose copy is in `_on_step`, at most once
+            per iteration: with many envs an iteration holds many updates); 0: SB3's rule.
         total_steps: transitions collected in the whole run (SB3's `total_timesteps`).
         n_envs: environments stepped in parallel (one iteration collects `n_envs` transitions).
         exploration_fraction: share of `total_steps` over which epsilon decays linearly.
@@ -58,6 +65,7 @@ class DQNConfig:
     train_freq: int = 1
     gradient_steps: int = 1
     target_update_interval: int = 50
+    target_update_gradient_steps: int = 0
     total_steps: int = 40_000
     n_envs: int = 1
     exploration_fraction: float = 0.1
@@ -76,8 +84,10 @@ class DQNConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
-            raise ValueError(f"learning_starts must be an int >= 0, got {self.learning_starts!r}")
+        for name in ("learning_starts", "target_update_gradient_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be non-empty and positive, got "
                              f"{self.hidden_sizes}")
@@ -123,7 +133,7 @@ class DQNConfig:
         """The fields that fix the compiled program's shapes; configs equal here share one
         program (the others are traced inputs, `train.trainer.Hyper`)."""
         return (self.hidden_sizes, self.n_envs, self.batch_size, self.buffer_rows,
-                self.gradient_steps)
+                self.gradient_steps, self.target_update_gradient_steps)
 
     # ---------------------------------------------------------------- (de)serialisation
     def replace(self, **changes: Any) -> DQNConfig:
@@ -139,13 +149,14 @@ class DQNConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
-        """The inverse of `to_dict`; unknown or missing fields are an error."""
+        """The inverse of `to_dict`; unknown or missing fields are an error, except the fields
+        added since results were first written (`ADDED_FIELDS`, which such files lack)."""
         names = {f.name for f in dataclasses.fields(cls)}
+        data = {**ADDED_FIELDS, **data}
         unknown = sorted(set(data) - names)
         missing = sorted(names - set(data))
         if unknown or missing:
             raise ValueError(f"not a DQNConfig: unknown fields {unknown}, missing {missing}")
-        data = dict(data)
         data["hidden_sizes"] = tuple(data["hidden_sizes"])
         return cls(**data)
 
@@ -179,10 +190,12 @@ FAST_LEARNING_RATE = 1e-3
 FAST_EXPLORATION_FRACTION = 0.1
 # With more envs per run, iterations are fewer (the env steps stay FAST_ITERATIONS *
 # FAST_N_ENVS) but never below FAST_MIN_ITERATIONS, and the updates per iteration grow so that
-# the number of updates stays; the target is copied after the same number of updates, or once
-# per iteration when an iteration holds more updates than that (SB3 copies in `_on_step`, once
-# per env step at most). The buffer keeps at least FAST_MIN_BUFFER_ROWS iterations of data, so
-# that it mixes several past policies.
+# the number of updates stays; the target is copied after the same number of updates
+# (FAST_TARGET_EVERY * FAST_GRADIENT_STEPS), inside the training call when an iteration holds
+# more updates than that (SB3 copies in `_on_step`, once per iteration at most; copying once per
+# iteration of 119 updates trained weak policies at 4096 envs, train/README.md). The buffer
+# keeps at least FAST_MIN_BUFFER_ROWS iterations of data, so that it mixes several past
+# policies.
 FAST_MIN_ITERATIONS = 100
 FAST_MIN_BUFFER_ROWS = 25
 
@@ -193,7 +206,7 @@ def fast(n_envs: int = FAST_N_ENVS) -> DQNConfig:
 
     At `n_envs` <= FAST_N_ENVS: FAST_ITERATIONS iterations of the constants above. Above it,
     the same env steps and updates over fewer iterations (at least FAST_MIN_ITERATIONS); e.g.
-    4096 envs run 100 iterations of 119 updates each, the target copied every iteration.
+    4096 envs run 100 iterations of 119 updates each, the target copied every 48 updates.
 
     Args:
         n_envs: parallel envs per run.
@@ -205,7 +218,8 @@ def fast(n_envs: int = FAST_N_ENVS) -> DQNConfig:
     warmup = max(1, round(FAST_WARMUP_ITERATIONS / scale))
     updates = (FAST_ITERATIONS - FAST_WARMUP_ITERATIONS) * FAST_GRADIENT_STEPS
     gradient_steps = max(1, math.ceil(updates / (iterations - warmup)))
-    target_every = max(1, round(FAST_TARGET_EVERY * FAST_GRADIENT_STEPS / gradient_steps))
+    target_updates = FAST_TARGET_EVERY * FAST_GRADIENT_STEPS
+    target_every = max(1, round(target_updates / gradient_steps))
     rows = max(FAST_MIN_BUFFER_ROWS if scale > 1 else 1, round(FAST_BUFFER_ROWS / scale))
     return DQNConfig(
         learning_rate=FAST_LEARNING_RATE,
@@ -215,6 +229,7 @@ def fast(n_envs: int = FAST_N_ENVS) -> DQNConfig:
         train_freq=1,
         gradient_steps=gradient_steps,
         target_update_interval=target_every * n_envs,
+        target_update_gradient_steps=target_updates if gradient_steps > target_updates else 0,
         total_steps=iterations * n_envs,
         n_envs=n_envs,
         exploration_fraction=FAST_EXPLORATION_FRACTION,

@@ -197,20 +197,37 @@ class Trainer:
         updates, opt_state = make_optimizer(hyper).update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss, jnp.mean(aux["q"])
 
+    def _updates_before(self, t: jax.Array, hyper: Hyper) -> jax.Array:
+        """() int32, gradient steps done before iteration t's training call, from t alone (so
+        that it stays unbatched under vmap): training calls happen at the t' < t with
+        (t' + 1) * n_envs > learning_starts and (t' + 1) % train_freq == 0."""
+        first = hyper.learning_starts // self.config.n_envs  # the first t' that may train
+        calls = jnp.maximum(t // hyper.train_freq - first // hyper.train_freq, 0)
+        return calls * self.config.gradient_steps
+
     def _train_call(self, params, opt_state, target_params, buffer: ReplayBuffer,
                     sample_key: jax.Array, t: jax.Array, hyper: Hyper):
-        """`gradient_steps` updates (SB3 `DQN.train`); returns params, opt_state, mean loss,
-        mean Q. Only what it changes goes in and out (no copy of the buffer in the cond)."""
+        """`gradient_steps` updates (SB3 `DQN.train`); returns params, opt_state, target
+        params (copied inside the call if `target_update_gradient_steps` > 0), mean loss, mean
+        Q. Only what it changes goes in and out (no copy of the buffer in the cond)."""
         keys = jax.random.split(jax.random.fold_in(sample_key, t), self.config.gradient_steps)
+        before = self._updates_before(t, hyper)
+        every = self.config.target_update_gradient_steps  # static: SB3's rule (0) has no cond
 
-        def one(carry, key):
-            params, opt_state = carry
+        def one(carry, step):
+            i, key = step
+            params, opt_state, target_params = carry
             params, opt_state, loss, q = self._gradient_step(params, target_params, opt_state,
                                                              buffer, key, hyper)
-            return (params, opt_state), (loss, q)
+            if every:
+                target_params = jax.lax.cond((before + i + 1) % every == 0, lambda: params,
+                                             lambda: target_params)
+            return (params, opt_state, target_params), (loss, q)
 
-        (params, opt_state), (losses, qs) = jax.lax.scan(one, (params, opt_state), keys)
-        return params, opt_state, jnp.mean(losses), jnp.mean(qs)
+        steps = (jnp.arange(self.config.gradient_steps, dtype=jnp.int32), keys)
+        (params, opt_state, target_params), (losses, qs) = jax.lax.scan(
+            one, (params, opt_state, target_params), steps)
+        return params, opt_state, target_params, jnp.mean(losses), jnp.mean(qs)
 
     def step(self, state: TrainState, t: jax.Array, env_params=None, hyper: Hyper | None = None):
         """One iteration t (see the module docstring). Returns (state, metrics of this step).
@@ -244,21 +261,22 @@ class Trainer:
         state = state.replace(buffer=buffer, env_state=self._constrain_env(env_state),
                               obs=self._constrain_env(obs.astype(jnp.float32)))
 
-        # 3. target copy, before the update (SB3 calls _on_step at the end of the rollout)
-        copy_target = (t + 1) % h.target_every == 0
-        target_params = jax.lax.cond(copy_target, lambda: state.params,
-                                     lambda: state.target_params)
-        state = state.replace(target_params=target_params)
+        # 3. target copy, before the update (SB3 calls _on_step at the end of the rollout);
+        # with `target_update_gradient_steps` the copy is in the training call instead
+        if not c.target_update_gradient_steps:
+            target_params = jax.lax.cond((t + 1) % h.target_every == 0, lambda: state.params,
+                                         lambda: state.target_params)
+            state = state.replace(target_params=target_params)
 
         # 4. train
         train_now = ((t + 1) * c.n_envs > h.learning_starts) & ((t + 1) % h.train_freq == 0)
         zero = jnp.zeros((), jnp.float32)
-        params, opt_state, loss, q_mean = jax.lax.cond(
+        params, opt_state, target_params, loss, q_mean = jax.lax.cond(
             train_now,
-            lambda p, o: self._train_call(p, o, state.target_params, state.buffer,
-                                          state.sample_key, t, h),
-            lambda p, o: (p, o, zero, zero), state.params, state.opt_state)
-        state = state.replace(params=params, opt_state=opt_state,
+            lambda p, o, tp: self._train_call(p, o, tp, state.buffer, state.sample_key, t, h),
+            lambda p, o, tp: (p, o, tp, zero, zero),
+            state.params, state.opt_state, state.target_params)
+        state = state.replace(params=params, opt_state=opt_state, target_params=target_params,
                               num_updates=state.num_updates
                               + jnp.where(train_now, c.gradient_steps, 0).astype(jnp.int32))
 

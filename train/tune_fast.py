@@ -12,6 +12,7 @@ vmapped run) and evaluated the same way (nominal and jittered starts, JAX env); 
 
     python -m train.tune_fast --out train/results/tuning --baseline runs/paper/eval.json
     python -m train.tune_fast --only B256-G2-T4     # one candidate
+    python -m train.tune_fast --only E4096 --seeds 1  # the main job's candidates, its seed 0
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class Candidate:
     exploration_fraction: float = 0.25
     warmup_iterations: int = 10
     buffer_rows: int = 100
+    target_every_updates: int = 0  # > 0: copy the target every this many updates instead
     hidden_sizes: tuple[int, ...] = (512, 512)
 
     @property
@@ -50,6 +52,7 @@ class Candidate:
         return (f"E{self.n_envs}-I{self.iterations}-B{self.batch_size}-G{self.gradient_steps}"
                 f"-T{self.target_every}-LR{self.learning_rate:g}-X{self.exploration_fraction:g}"
                 f"-R{self.buffer_rows}"
+                + ("" if not self.target_every_updates else f"-TU{self.target_every_updates}")
                 + ("" if self.hidden_sizes == (512, 512) else
                    "-H" + "x".join(map(str, self.hidden_sizes))))
 
@@ -60,6 +63,7 @@ class Candidate:
                          learning_starts=self.warmup_iterations * n, batch_size=self.batch_size,
                          gradient_steps=self.gradient_steps,
                          target_update_interval=self.target_every * n,
+                         target_update_gradient_steps=self.target_every_updates,
                          total_steps=self.iterations * n, n_envs=n,
                          exploration_fraction=self.exploration_fraction, preset="candidate")
 
@@ -73,7 +77,8 @@ def _grid(base: Candidate, **axes) -> tuple[Candidate, ...]:
 
 
 # Candidates of one group share their shapes (n_envs, batch, gradient steps, buffer), hence one
-# compiled program; learning rate, target interval, exploration and warm-up are traced inputs.
+# compiled program; learning rate, target interval (in iterations), exploration and warm-up are
+# traced inputs.
 _BASE = Candidate(n_envs=16, iterations=3000, batch_size=32, gradient_steps=4, target_every=12,
                   learning_rate=1e-3, exploration_fraction=0.1, warmup_iterations=60,
                   buffer_rows=1000)
@@ -81,12 +86,21 @@ _BASE = Candidate(n_envs=16, iterations=3000, batch_size=32, gradient_steps=4, t
 _WIDE = Candidate(n_envs=1024, iterations=100, batch_size=32, gradient_steps=119, target_every=1,
                   learning_rate=1e-3, exploration_fraction=0.1, warmup_iterations=1,
                   buffer_rows=25)
+# The main job's shapes (`python -m train.dqn --n-envs 4096`): fast(4096) before the retuning;
+# its variant with target_every_updates=48 is fast(4096) after it (tuning7.csv).
+_MAIN = dataclasses.replace(_WIDE, n_envs=4096)
 CANDIDATES = (
     _BASE,
     dataclasses.replace(_BASE, n_envs=8),
     _WIDE,
     dataclasses.replace(_WIDE, exploration_fraction=0.3),
     dataclasses.replace(_WIDE, learning_rate=5e-4),
+    _MAIN,
+    dataclasses.replace(_MAIN, buffer_rows=100),
+    dataclasses.replace(_MAIN, batch_size=128, gradient_steps=60),
+    dataclasses.replace(_MAIN, target_every_updates=48),
+    dataclasses.replace(_MAIN, target_every_updates=24),
+    dataclasses.replace(_MAIN, iterations=200, gradient_steps=60),
 )
 
 
