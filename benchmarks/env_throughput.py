@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -47,7 +48,7 @@ def machine() -> str:
     except (OSError, subprocess.CalledProcessError, StopIteration):
         model = platform.processor() or "unknown CPU"
     return f"{model}, {jax.local_device_count()} JAX device(s), {len(jax.devices('cpu'))} CPU " \
-           f"device(s), os.cpu_count()={__import__('os').cpu_count()}"
+           f"device(s), os.cpu_count()={os.cpu_count()}"
 
 
 def make_jax_rollout(n_envs: int, steps: int):
@@ -183,7 +184,9 @@ def write_results(result: dict) -> None:
              f"{result['dtype']}. Command: `python -m benchmarks.env_throughput`. One agent "
              "step = one policy step = 15 sub-steps of all six vehicles; random actions; "
              "auto-reset included. Median of the timed runs; compile time apart. All "
-             "simulators ran in the same process, one after the other.", "",
+             "simulators ran in the same process, one after the other. One-minute load "
+             f"average {result['load_before']:.2f} before the run (above ~0.5 on 2 cores, other "
+             f"work shared the machine), {result['load_after']:.2f} after (the run's own).", "",
              "| simulator | n_envs | agent steps/s | compile (s) |", "|---|---|---|---|"]
     for row in result["jax"]:
         lines.append(f"| jaxmerge (JAX, vmap) | {row['n_envs']} | {row['steps_per_s']:,.0f} | "
@@ -277,7 +280,7 @@ def main(argv=None) -> None:
 
     dtype = str(jnp.asarray(0.0).dtype)
     result = {"date": datetime.date.today().isoformat(), "machine": machine(), "dtype": dtype,
-              "jax": [], "envpool": []}
+              "load_before": os.getloadavg()[0], "jax": [], "envpool": []}
     result["reference"] = time_reference(args.reference_steps)
     print(f"highway-env reference: {result['reference']['steps_per_s']:.1f} steps/s", flush=True)
     for n_envs in args.envpool_n_envs:
@@ -299,6 +302,7 @@ def main(argv=None) -> None:
           f"floor {arithmetic['floor_agent_steps_per_s']:,.0f} agent steps/s, measured "
           f"{arithmetic['substep_agent_steps_per_s']:,.0f} (sub-steps alone)", flush=True)
 
+    result["load_after"] = os.getloadavg()[0]
     at_4096 = next((row for row in result["jax"] if row["n_envs"] == 4096), None)
     result["ratios"] = {}
     if at_4096:
