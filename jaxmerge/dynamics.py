@@ -81,7 +81,7 @@ def decide(vehicles: VehicleState):
         traffic.mobil_choice(objects, h, v.lane[h], followed[h], s[h], r[h], idm_current))
     everyone = traffic.select(objects, np.arange(sc.NUM_VEHICLES))
     close_ahead = traffic.aborts_for(me.expand(-1), everyone.expand(0))  # (4, 6)
-    close_ahead = materialize(close_ahead.astype(jnp.int32)) > 0
+    close_ahead = materialize(close_ahead.astype(s.dtype)) > 0
 
     # Decisions in list order: the AVs' targets are the followed ones; the humans' abort rule
     # reads the targets of slots < i as already decided in this pass and of slots > i as they

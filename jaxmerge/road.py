@@ -167,22 +167,17 @@ def closest_lane(position, heading):
     Minimises |r| + max(s - length, 0) + max(-s, 0) + |wrap_to_pi(heading - lane heading)|
     over the nine lanes; the first minimum wins, as numpy's argmin.
 
-    Written as a running minimum over the lanes, each lane's distance computed on its own
-    (...,) arrays: XLA's CPU backend vectorises that, where a (..., 9) array and its argmin
-    reduction (strided, variadic) cost 3.6 ms of a 20 ms sub-step at 4096 envs.
+    Written as a running minimum over the lanes, on each lane's (...,) slice: XLA's CPU
+    backend vectorises that, where an argmin reduction over the (..., 9) distances (strided,
+    variadic) cost 3.6 ms of a 20 ms sub-step at 4096 envs.
     """
-    x, y = position[..., 0], position[..., 1]
+    s, r = local_coordinates(position)
+    lane_heading = lane_heading_at(s)
     best = best_lane = None
     for lane in range(NUM_LANES):
-        s = x - LANE_X0[lane]
-        r = y - LANE_Y0[lane]
-        lane_heading = 0.0
-        if lane == SINE_LANE:
-            r = r - sine_offset(s)
-            lane_heading = sine_heading(s)
-        angle = jnp.abs(wrap_to_pi(heading - lane_heading))
-        distance = (jnp.abs(r) + jnp.maximum(s - LANE_LENGTH[lane], 0.0)
-                    + jnp.maximum(0.0 - s, 0.0) + 1.0 * angle)
+        angle = jnp.abs(wrap_to_pi(heading - lane_heading[..., lane]))
+        distance = (jnp.abs(r[..., lane]) + jnp.maximum(s[..., lane] - LANE_LENGTH[lane], 0.0)
+                    + jnp.maximum(0.0 - s[..., lane], 0.0) + 1.0 * angle)
         if best is None:
             best, best_lane = distance, jnp.zeros(distance.shape, jnp.int32)
         else:  # strict '<': the first minimum wins

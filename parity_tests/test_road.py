@@ -181,7 +181,7 @@ def jax_road_values(position, heading, road_positions, road_lanes):
 
     Returns:
         dict of numpy arrays: s, r, lane_heading (N, 9); closest (N,); on_lane, reachable,
-        after_end (N, 9); front, rear (T, 6, 10, 7) one-hot neighbour masks, for each vehicle
+        after_end (N, 9); front, rear (T, 6, 10) neighbour slots (-1: none), for each vehicle
         as ego on its own lane then on each of the 9 lanes.
     """
     assert jnp.asarray(0.0).dtype == jnp.float64

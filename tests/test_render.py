@@ -28,6 +28,16 @@ def read_png(path) -> np.ndarray:
     return np.round(matplotlib.image.imread(path)[..., :3] * 255).astype(int)
 
 
+def drawn_png(path, draw, *args):
+    """Draw with `draw(ax, *args)` on a `new_figure`, save the PNG at `path`, read it back.
+
+    Returns (image (rows, columns, 3) int RGB, the axes)."""
+    fig, ax = render.new_figure(pixels_per_metre=PIXELS_PER_METRE)
+    draw(ax, *args)
+    fig.savefig(path)
+    return read_png(path), ax
+
+
 def expected_size(xlim=render.ROAD_XLIM, ylim=render.ROAD_YLIM) -> tuple[int, int]:
     """(rows, columns) of `new_figure`'s PNG."""
     return (round((ylim[1] - ylim[0]) * PIXELS_PER_METRE),
@@ -53,10 +63,7 @@ def nominal_start():
 
 def test_state_png(tmp_path):
     position, heading, crashed = render.from_jax_state(nominal_start().state)
-    fig, ax = render.new_figure(pixels_per_metre=PIXELS_PER_METRE)
-    render.draw_state(ax, position, heading, crashed)
-    fig.savefig(tmp_path / "state.png")
-    image = read_png(tmp_path / "state.png")
+    image, ax = drawn_png(tmp_path / "state.png", render.draw_state, position, heading, crashed)
     assert image.shape[:2] == expected_size()
     for slot, colour in enumerate(render.SLOT_COLOURS):
         assert_colour(pixel(image, ax, position[slot]), colour, f"vehicle {slot}")
@@ -73,10 +80,7 @@ def test_crashed_vehicles_are_red(tmp_path):
     position, heading, crashed = render.from_jax_state(nominal_start().state)
     crashed = crashed.copy()
     crashed[[0, 3]] = True
-    fig, ax = render.new_figure(pixels_per_metre=PIXELS_PER_METRE)
-    render.draw_state(ax, position, heading, crashed)
-    fig.savefig(tmp_path / "crash.png")
-    image = read_png(tmp_path / "crash.png")
+    image, ax = drawn_png(tmp_path / "crash.png", render.draw_state, position, heading, crashed)
     for slot in range(sc.NUM_VEHICLES):
         expected = render.RED if crashed[slot] else render.SLOT_COLOURS[slot]
         assert_colour(pixel(image, ax, position[slot]), expected, f"vehicle {slot}")
@@ -91,10 +95,8 @@ def test_episode_png_fades_the_past(tmp_path):
         env.step(sc.ACTION_ID["FASTER"])
         frames.append(render.from_jax_state(env.state))
     positions, headings, crashed = (np.stack(a) for a in zip(*frames, strict=True))
-    fig, ax = render.new_figure(pixels_per_metre=PIXELS_PER_METRE)
-    render.draw_episode(ax, positions, headings, crashed)
-    fig.savefig(tmp_path / "episode.png")
-    image = read_png(tmp_path / "episode.png")
+    image, ax = drawn_png(tmp_path / "episode.png", render.draw_episode, positions, headings,
+                          crashed)
     assert image.shape[:2] == expected_size()
     for slot, colour in enumerate(render.SLOT_COLOURS):
         assert_colour(pixel(image, ax, positions[-1, slot]), colour, f"vehicle {slot} now")
