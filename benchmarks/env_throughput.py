@@ -97,10 +97,14 @@ def substep_arithmetic(n_envs: int, repeats: int) -> dict:
 
     XLA's cost analysis of the compiled sub-step at `n_envs` counts its operations (every
     elementwise op, compares and selects included, as XLA executes them) and its
-    transcendental calls; the elementwise rate of this CPU is measured on a long fused chain
-    of multiply-adds over as many values as the sub-step has vehicles, in the same process.
-    The floor is the operation count over that rate (transcendentals counted at the measured
-    cost of `sin`); measured / floor says how far the sub-step is from its own arithmetic.
+    transcendental calls; the elementwise rate of this CPU is measured on long fused chains
+    of multiply-adds (and of `sin`) over as many values as the sub-step has vehicles, in the
+    same process, twice: one dependent chain per value (each operation waits for the last:
+    the latency-bound rate) and eight independent chains per value (the throughput the cores
+    reach when operations can overlap). The floor is the operation count over a rate
+    (transcendentals at the cost of `sin`); measured / floor says how far the sub-step is
+    from its own arithmetic. Top-level fields: the dependent-chain rate; `throughput`: the
+    independent chains'.
     """
     env = jaxmerge.IntentMerge()
     _, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
@@ -121,27 +125,40 @@ def substep_arithmetic(n_envs: int, repeats: int) -> dict:
 
     chain_length = 256
 
-    def fma_chain(x):
-        for _ in range(chain_length):
-            x = x * 0.999 + 0.001
-        return x
+    def fma_chains(x, streams):
+        xs = [x + 0.01 * k for k in range(streams)]
+        for _ in range(chain_length // streams):
+            xs = [y * 0.999 + 0.001 for y in xs]
+        return sum(xs)
 
-    def sin_chain(x):
-        for _ in range(chain_length // 8):
-            x = jnp.sin(x)
-        return x
+    def sin_chains(x, streams):
+        xs = [x + 0.01 * k for k in range(streams)]
+        for _ in range(chain_length // 8 // streams):
+            xs = [jnp.sin(y) for y in xs]
+        return sum(xs)
 
     values = jnp.linspace(0.0, 1.0, vehicles, dtype=jnp.float32)
-    fma_rate = 2 * chain_length * vehicles / median_seconds(jax.jit(fma_chain), values)
-    sin_rate = (chain_length // 8) * vehicles / median_seconds(jax.jit(sin_chain), values)
     measured = median_seconds(substep, state.vehicles)
-    floor = cost["flops"] / fma_rate + cost.get("transcendentals", 0.0) / sin_rate
+    rates = {}
+    # One dependent chain per value is bound by the latency of each operation; eight
+    # independent chains per value let the core overlap them, its throughput (measured: more
+    # streams than eight are no faster).
+    for label, streams in (("chain", 1), ("throughput", 8)):
+        fma = jax.jit(lambda x, n=streams: fma_chains(x, n))
+        sin = jax.jit(lambda x, n=streams: sin_chains(x, n))
+        fma_rate = 2 * chain_length * vehicles / median_seconds(fma, values)
+        sin_rate = (chain_length // 8) * vehicles / median_seconds(sin, values)
+        if rates:  # XLA's sin has parallelism of its own: the faster of the two counts
+            sin_rate = max(sin_rate, rates["chain"]["sin_per_s"])
+        floor = cost["flops"] / fma_rate + cost.get("transcendentals", 0.0) / sin_rate
+        rates[label] = {"elementwise_ops_per_s": fma_rate, "sin_per_s": sin_rate,
+                        "floor_s": floor,
+                        "floor_agent_steps_per_s": n_envs / (jaxmerge.scenario.SUBSTEPS * floor)}
     return {"n_envs": n_envs,
             "ops_per_vehicle": cost["flops"] / vehicles,
             "transcendentals_per_vehicle": cost.get("transcendentals", 0.0) / vehicles,
-            "elementwise_ops_per_s": fma_rate, "sin_per_s": sin_rate,
-            "substep_s": measured, "floor_s": floor,
-            "floor_agent_steps_per_s": n_envs / (jaxmerge.scenario.SUBSTEPS * floor),
+            **rates["chain"], "throughput": rates["throughput"],
+            "substep_s": measured,
             "substep_agent_steps_per_s": n_envs / (jaxmerge.scenario.SUBSTEPS * measured)}
 
 
@@ -206,19 +223,27 @@ def write_results(result: dict) -> None:
     lines.append("")
     arithmetic = result.get("arithmetic")
     if arithmetic:
+        fast = arithmetic["throughput"]
         lines += [
             f"The sub-step's arithmetic, at n_envs = {arithmetic['n_envs']} "
             "(`substep_arithmetic`): XLA's cost analysis of the compiled sub-step counts "
             f"{arithmetic['ops_per_vehicle']:,.0f} operations and "
             f"{arithmetic['transcendentals_per_vehicle']:.0f} transcendental calls per vehicle "
-            "(every elementwise op as XLA runs it, compares and selects included). This CPU "
-            f"ran fused multiply-adds at {arithmetic['elementwise_ops_per_s'] / 1e9:.1f} "
-            f"Gop/s and `sin` at {arithmetic['sin_per_s'] / 1e9:.2f} G/s in the same process, "
-            f"so the arithmetic alone allows one sub-step in {arithmetic['floor_s'] * 1e3:.2f} "
-            f"ms, {arithmetic['floor_agent_steps_per_s']:,.0f} agent steps/s; the sub-step "
+            "(every elementwise op as XLA runs it, compares and selects included). The sub-step "
             f"measured {arithmetic['substep_s'] * 1e3:.2f} ms "
             f"({arithmetic['substep_agent_steps_per_s']:,.0f} agent steps/s from sub-steps "
-            f"alone), {arithmetic['substep_s'] / arithmetic['floor_s']:.1f}x its floor.", ""]
+            "alone). What the arithmetic allows, at two rates of this CPU measured in the same "
+            "process:", "",
+            "| elementwise rate | multiply-adds | `sin` | floor of one sub-step | "
+            "agent steps/s | measured / floor |", "|---|---|---|---|---|---|"]
+        for label, rate in (("one dependent chain per value (latency-bound)", arithmetic),
+                            ("eight independent chains per value (throughput)", fast)):
+            lines.append(
+                f"| {label} | {rate['elementwise_ops_per_s'] / 1e9:.1f} Gop/s | "
+                f"{rate['sin_per_s'] / 1e9:.2f} G/s | {rate['floor_s'] * 1e3:.2f} ms | "
+                f"{rate['floor_agent_steps_per_s']:,.0f} | "
+                f"{arithmetic['substep_s'] / rate['floor_s']:.1f}x |")
+        lines.append("")
     write_section(SECTION, "\n".join(lines))
 
 
@@ -299,7 +324,9 @@ def main(argv=None) -> None:
     arithmetic = result["arithmetic"]
     print(f"sub-step: {arithmetic['ops_per_vehicle']:,.0f} ops and "
           f"{arithmetic['transcendentals_per_vehicle']:.0f} transcendentals per vehicle; "
-          f"floor {arithmetic['floor_agent_steps_per_s']:,.0f} agent steps/s, measured "
+          f"floor {arithmetic['floor_agent_steps_per_s']:,.0f} (latency-bound) / "
+          f"{arithmetic['throughput']['floor_agent_steps_per_s']:,.0f} (throughput) agent "
+          "steps/s, measured "
           f"{arithmetic['substep_agent_steps_per_s']:,.0f} (sub-steps alone)", flush=True)
 
     result["load_after"] = os.getloadavg()[0]

@@ -25,7 +25,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
-from jaxmerge.fusion import materialize
 from jaxmerge.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH
 
 OBSTACLE_LENGTH = 2.0  # m, `RoadObject.LENGTH`
@@ -70,11 +69,12 @@ def _pairs(values):
 assert [(a, b) for a in range(sc.NUM_VEHICLES) for b in range(a + 1, NUM_OBJECTS)] == list(PAIRS)
 
 
-def pair_tests(position, heading, speed, dt: float):
+def pair_tests(position, cos, sin, speed, dt: float):
     """The collision test of every pair in `PAIRS`.
 
     Args:
-        position: (O, 2) m; heading: (O,) rad; speed: (O,) m/s, the obstacle last.
+        position: (O, 2) m; cos, sin: (O,) of the headings; speed: (O,) m/s, the obstacle
+            last.
         dt: s, the sweep of the will-intersect test.
 
     Returns:
@@ -83,9 +83,6 @@ def pair_tests(position, heading, speed, dt: float):
     Every quantity is a (P,) array of scalars (no trailing vector axes), so that XLA's CPU
     backend fuses the whole test into a few vectorised loops over the batch.
     """
-    # Computed once (`fusion`): otherwise XLA evaluates the trigonometry in the consumers of
-    # every pair (measured: 49 transcendental calls per environment instead of 35).
-    cos, sin = materialize(jnp.stack([jnp.cos(heading), jnp.sin(heading)]))
     ax_, bx = _pairs(position[..., 0])
     ay, by = _pairs(position[..., 1])
     ac, bc = _pairs(cos)
@@ -129,8 +126,10 @@ def pair_tests(position, heading, speed, dt: float):
     sign = jnp.where(dx * best_nx + dy * best_ny > 0, 1.0, -1.0)
     translation = jnp.stack([best_distance * sign * best_nx, best_distance * sign * best_ny],
                             axis=-1)
-    # `_is_colliding`'s spherical pre-check, with the first object's speed only.
-    near = ~(jnp.sqrt(dx ** 2 + dy ** 2) > (a_diag + b_diag) / 2 + a_speed * dt)
+    # `_is_colliding`'s spherical pre-check, with the first object's speed only:
+    # not |d| > reach, compared squared (no square root; equal up to rounding at the boundary).
+    reach = (a_diag + b_diag) / 2 + a_speed * dt
+    near = (reach >= 0) & ~(dx * dx + dy * dy > reach * reach)
     return ~separated & near, ~sweep_separated & near, translation
 
 

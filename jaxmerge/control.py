@@ -23,6 +23,7 @@ KP_A = 1 / TAU_ACC  # 1/s
 KP_HEADING = 1 / TAU_HEADING  # 1/s
 KP_LATERAL = 1 / TAU_LATERAL  # 1/s
 MAX_STEERING_ANGLE = np.pi / 3  # rad
+TAN_MAX_STEERING = float(np.tan(MAX_STEERING_ANGLE))  # as highway-env's tan of the clipped angle
 HALF_LENGTH = 5.0 / 2  # m, `Vehicle.LENGTH / 2`
 
 
@@ -33,12 +34,20 @@ def select_lane(per_lane, lane):
 
 
 def steering_control(s_target, r_target, target_is_sine, heading, speed):
-    """`ControlledVehicle.steering_control` toward the target lane's centre (rad, clipped +-60 deg).
+    """`ControlledVehicle.steering_control` toward the target lane's centre, as tan(steering).
+
+    highway-env's command is the angle clip(arctan(2 tan(slip)), +-60 deg) with
+    slip = arcsin(clip(y, -1, 1)); the bicycle model reads it through its tangent only
+    (`kinematics`), which is clip(2 tan(slip), +-tan 60 deg) with tan(slip) = y / sqrt(1 - y^2)
+    (inf at |y| = 1, clipped): the same command up to rounding, without arcsin, tan, arctan.
 
     Args:
         s_target, r_target: (...) local coordinates (m) on the target lane.
         target_is_sine: (...) bool, the target lane is the sine lane.
         heading: (...) rad; speed: (...) m/s.
+
+    Returns:
+        (...) tan of the steering angle.
     """
     lane_next_coords = s_target + speed * TAU_PURSUIT
     lane_future_heading = jnp.where(target_is_sine, road.sine_heading(lane_next_coords), 0.0)
@@ -46,10 +55,9 @@ def steering_control(s_target, r_target, target_is_sine, heading, speed):
     heading_command = jnp.arcsin(jnp.clip(lateral_speed_command / road.not_zero(speed), -1, 1))
     heading_ref = lane_future_heading + jnp.clip(heading_command, -np.pi / 4, np.pi / 4)
     heading_rate_command = KP_HEADING * road.wrap_to_pi(heading_ref - heading)
-    slip_angle = jnp.arcsin(
-        jnp.clip(HALF_LENGTH / road.not_zero(speed) * heading_rate_command, -1, 1))
-    steering_angle = jnp.arctan(2 * jnp.tan(slip_angle))
-    return jnp.clip(steering_angle, -MAX_STEERING_ANGLE, MAX_STEERING_ANGLE)
+    sin_slip = jnp.clip(HALF_LENGTH / road.not_zero(speed) * heading_rate_command, -1, 1)
+    tan_slip = sin_slip / jnp.sqrt((1 - sin_slip) * (1 + sin_slip))
+    return jnp.clip(2 * tan_slip, -TAN_MAX_STEERING, TAN_MAX_STEERING)
 
 
 def speed_control(target_speed, speed):

@@ -50,15 +50,20 @@ def apply_meta_actions(vehicles: VehicleState, actions) -> VehicleState:
         target_speed=vehicles.target_speed.at[:2].set(jnp.stack(speeds)))
 
 
-def decide(vehicles: VehicleState):
+def decide(vehicles: VehicleState, cos_heading, sin_heading):
     """`Road.act`: every vehicle's targets and (steering, acceleration) commands.
 
+    Args:
+        vehicles: the road's vehicles; cos_heading, sin_heading: (6,) of their headings.
+
     Returns:
-        (vehicles with updated target_lane and timer, steering (6,) rad, acceleration (6,) m/s^2).
+        (vehicles with updated target_lane and timer, tan(steering) (6,),
+        acceleration (6,) m/s^2).
     """
     v = vehicles
     s, r = road.local_coordinates(v.position)  # (6, L)
-    objects = traffic.make_objects(v.position, v.heading, v.speed, v.target_speed, v.lane)
+    objects = traffic.make_objects(v.position, cos_heading, sin_heading, v.speed,
+                                   v.target_speed, v.lane)
 
     # A crashed IDM vehicle returns from `act` before anything; MDP vehicles always act.
     acts = ~(v.crashed & IS_HUMAN)
@@ -115,28 +120,51 @@ def decide(vehicles: VehicleState):
     return v.replace(target_lane=targets, timer=timer), steering, acceleration
 
 
+def heading_trigonometry(heading):
+    """(cos, sin) of the (6,) headings, computed once for all their readers (`fusion`)."""
+    return tuple(materialize(jnp.stack([jnp.cos(heading), jnp.sin(heading)])))
+
+
 def substep(vehicles: VehicleState) -> VehicleState:
     """`Road.act` then `Road.step(dt)`: decisions, integration, lanes, collisions."""
-    vehicles, steering, acceleration = decide(vehicles)
+    return substep_with_trigonometry(vehicles, *heading_trigonometry(vehicles.heading))[0]
+
+
+def substep_with_trigonometry(vehicles: VehicleState, cos_heading, sin_heading):
+    """`substep`, given the headings' (6,) cos and sin; returns (vehicles, cos, sin) after it.
+
+    The decisions and the integration read the headings before the step, the collision test
+    after it, which are the next sub-step's: each sub-step evaluates the trigonometry once.
+    """
+    vehicles, tan_steering, acceleration = decide(vehicles, cos_heading, sin_heading)
     position, heading, speed, crashed = kinematics.integrate(
-        vehicles.position, vehicles.heading, vehicles.speed, steering, acceleration,
-        vehicles.crashed, vehicles.impact, vehicles.has_impact, DT)
+        vehicles.position, vehicles.heading, cos_heading, sin_heading, vehicles.speed,
+        tan_steering, acceleration, vehicles.crashed, vehicles.impact, vehicles.has_impact, DT)
     timer = jnp.where(IS_HUMAN, vehicles.timer + DT, vehicles.timer)  # `IDMVehicle.step`
     lane = road.closest_lane(position, heading)  # `Vehicle.on_state_update`
+    cos_heading, sin_heading = heading_trigonometry(heading)
 
-    obstacle = jnp.asarray(sc.OBSTACLE_POSITION, position.dtype)[None]
-    all_position = jnp.concatenate([position, obstacle], axis=0)
-    all_heading = jnp.concatenate([heading, jnp.zeros((1,), heading.dtype)])
-    all_speed = jnp.concatenate([speed, jnp.zeros((1,), speed.dtype)])
+    # The obstacle last, heading 0.
+    dtype = position.dtype
+    all_position = jnp.concatenate(
+        [position, jnp.asarray(sc.OBSTACLE_POSITION, dtype)[None]], axis=0)
+    all_cos = jnp.concatenate([cos_heading, jnp.ones((1,), dtype)])
+    all_sin = jnp.concatenate([sin_heading, jnp.zeros((1,), dtype)])
+    all_speed = jnp.concatenate([speed, jnp.zeros((1,), dtype)])
     intersecting, will_intersect, translation = collision.pair_tests(
-        all_position, all_heading, all_speed, DT)
+        all_position, all_cos, all_sin, all_speed, DT)
     crashed, impact, has_impact = collision.resolve(crashed, intersecting, will_intersect,
                                                     translation)
-    return vehicles.replace(position=position, heading=heading, speed=speed, lane=lane,
-                            crashed=crashed, impact=impact, has_impact=has_impact, timer=timer)
+    vehicles = vehicles.replace(position=position, heading=heading, speed=speed, lane=lane,
+                                crashed=crashed, impact=impact, has_impact=has_impact,
+                                timer=timer)
+    return vehicles, cos_heading, sin_heading
 
 
 def policy_step(vehicles: VehicleState, actions) -> VehicleState:
     """One policy step: the meta-actions (2,) of AV 1 and AV 2, then SUBSTEPS sub-steps."""
     vehicles = apply_meta_actions(vehicles, actions)
-    return jax.lax.fori_loop(0, sc.SUBSTEPS, lambda _, vs: substep(vs), vehicles)
+    vehicles, _, _ = jax.lax.fori_loop(
+        0, sc.SUBSTEPS, lambda _, carry: substep_with_trigonometry(*carry),
+        (vehicles, *heading_trigonometry(vehicles.heading)))
+    return vehicles

@@ -15,6 +15,7 @@ Shapes: functions take positions (..., 2) in m and return (..., NUM_LANES) per-l
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -121,8 +122,20 @@ SEARCH_LANES = _neighbour_search_lanes()  # (9, 9) bool
 
 
 def wrap_to_pi(angle):
-    """`utils.wrap_to_pi`: ((x + pi) % 2 pi) - pi, with Python's floored modulo."""
-    return jnp.remainder(angle + np.pi, 2 * np.pi) - np.pi
+    """`utils.wrap_to_pi`: ((x + pi) % 2 pi) - pi, with Python's floored modulo.
+
+    For y = x + pi in [-2 pi, 4 pi) the modulo is one conditional add or subtract of 2 pi,
+    which is what numpy's remainder computes there, bit for bit (fmod is exact and y - 2 pi is
+    exact on [2 pi, 4 pi); on [-2 pi, 0) numpy rounds y + 2 pi as here). XLA's `remainder`
+    costs 30x a multiply-add per value on the CPU (12 ns); the headings of this road stay
+    within that range. Beyond it, floor division: equal up to rounding.
+    """
+    # The barrier keeps XLA from folding (x + pi) - 2 pi into x - pi, which rounds differently.
+    y = jax.lax.optimization_barrier(angle + np.pi)
+    wrapped = jnp.where(y < 0, y + 2 * np.pi, jnp.where(y >= 2 * np.pi, y - 2 * np.pi, y))
+    far = (y < -2 * np.pi) | (y >= 4 * np.pi)
+    wrapped = jnp.where(far, y - 2 * np.pi * jnp.floor(y / (2 * np.pi)), wrapped)
+    return wrapped - np.pi
 
 
 def not_zero(x, eps: float = 1e-2):

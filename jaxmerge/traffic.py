@@ -24,7 +24,6 @@ from flax import struct
 
 from jaxmerge import road
 from jaxmerge import scenario as sc
-from jaxmerge.fusion import materialize
 
 # IDMVehicle's constants.
 ACC_MAX = 6.0  # m/s^2
@@ -96,13 +95,13 @@ def _on_lane_bits(s, r):
     return jnp.sum(jnp.where(on, LANE_BITS, 0), axis=-1).astype(jnp.int32)
 
 
-def make_objects(position, heading, speed, target_speed, lane) -> tuple[RoadObject, ...]:
+def make_objects(position, cos_heading, sin_heading, speed, target_speed,
+                 lane) -> tuple[RoadObject, ...]:
     """The seven objects, in list order, from the vehicles' (6,) fields and the obstacle;
-    every field a scalar."""
+    every field a scalar. cos_heading, sin_heading: (6,), computed once by the caller (see
+    `fusion`: otherwise XLA evaluates the trigonometry in every consumer of every field)."""
     dtype = position.dtype
-    # Computed once (`fusion`): otherwise XLA evaluates the trigonometry in every consumer of
-    # every field and slot below (measured: 25 transcendental calls per vehicle instead of 2).
-    cos, sin = materialize(jnp.stack([jnp.cos(heading), jnp.sin(heading)]))
+    cos, sin = cos_heading, sin_heading
     s, r = road.local_coordinates(position)  # (6, 9)
     on_lanes = _on_lane_bits(s, r)
     lane_x0 = jnp.asarray(road.LANE_X0, dtype)[lane]

@@ -194,7 +194,8 @@ def jax_road_values(position, heading, road_positions, road_lanes):
     def neighbours(position, lanes):
         """(6, 10) front and rear slots (-1: none): each ego on its lane, then on lanes 0-8."""
         speed = jnp.full(sc.NUM_VEHICLES, 20.0)
-        objects = traffic.make_objects(position, jnp.zeros(sc.NUM_VEHICLES), speed, speed, lanes)
+        objects = traffic.make_objects(position, jnp.ones(sc.NUM_VEHICLES),  # heading 0
+                                       jnp.zeros(sc.NUM_VEHICLES), speed, speed, lanes)
         egos = np.arange(sc.NUM_VEHICLES)
         found = [traffic.neighbours(objects, egos, query)
                  for query in [lanes] + [jnp.full(sc.NUM_VEHICLES, q) for q in range(9)]]
