@@ -10,7 +10,7 @@ the steering angle only through tan(steering), so beta's cosine and sine follow 
 algebra (cos beta = 1 / sqrt(1 + tan^2 beta)) and the velocity's direction from the heading's
 cosine and sine by the angle-addition formulas. highway-env evaluates arctan, tan, cos and sin
 for the same values: equal up to rounding (measured by the parity tests), at two square roots
-instead of seven transcendental calls per vehicle and sub-step.
+instead of eight transcendental calls per vehicle and sub-step (with the controller).
 """
 
 from __future__ import annotations
