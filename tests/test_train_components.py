@@ -302,3 +302,13 @@ def test_chunk_length_prefers_divisors():
     assert chunk_length(40_000, 20) == 2000
     assert chunk_length(400, 20) == 20
     assert chunk_length(97, 10) == 10  # prime: no divisor near 10, a remainder chunk follows
+
+
+# ------------------------------------------------------------------ bench
+def test_bench_update_times_the_training_call():
+    """`python -m train.bench --update` runs the trainer's training call on its own (a smoke
+    test: the timing itself depends on the machine)."""
+    from train.bench import timed_update
+
+    out = timed_update(repeats=2, steps=2, runs=2)
+    assert 0.0 < out["s_per_update"] <= out["s_per_update_median"]
