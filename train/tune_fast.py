@@ -99,6 +99,7 @@ CANDIDATES = (
     dataclasses.replace(_MAIN, buffer_rows=100),
     dataclasses.replace(_MAIN, batch_size=128, gradient_steps=60),
     dataclasses.replace(_MAIN, target_every_updates=48),
+    dataclasses.replace(_MAIN, target_every_updates=48, learning_rate=5e-4),
     dataclasses.replace(_MAIN, target_every_updates=24),
     dataclasses.replace(_MAIN, iterations=200, gradient_steps=60),
 )
