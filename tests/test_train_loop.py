@@ -125,6 +125,39 @@ def test_updates_targets_and_exploration_follow_sb3_timing(env, trained):
             assert not leaves_equal(state.params, before.params)
 
 
+def test_soft_target_update_is_sb3_polyak_update(env):
+    """With tau < 1, each target update moves the target a share tau toward the online
+    parameters (SB3 `polyak_update`: target * (1 - tau) + online * tau), at the same steps as
+    the copies; between them the target stays."""
+    tau = 0.25
+    config = CONFIG.replace(tau=tau)
+    trainer = Trainer(config, env)
+    step = jax.jit(trainer.step)
+    state = trainer.init(jax.random.key(5))
+    k = config.target_every
+    first = config.learning_starts // config.n_envs
+    moved = 0
+    for t in range(first + 2 * k + 1):
+        before = state
+        state, _ = step(state, jnp.int32(t))
+        if (t + 1) % k == 0:
+            expected = jax.tree.map(lambda online, target: target * (1 - tau) + online * tau,
+                                    before.params, before.target_params)
+            for got, want in zip(jax.tree.leaves(state.target_params),
+                                 jax.tree.leaves(expected), strict=True):
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-7)  # float32 rounding
+            moved += not leaves_equal(before.params, before.target_params)
+        else:
+            assert leaves_equal(state.target_params, before.target_params)
+    assert moved >= 2  # the online network had moved away from the target: a real average
+
+
+def test_tau_must_be_a_share():
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="tau"):
+            CONFIG.replace(tau=bad)
+
+
 @pytest.mark.parametrize("every, steps", [(3, 3), (6, 3), (4, 6)])
 def test_target_copies_counted_in_gradient_steps(env, every, steps):
     """With `target_update_gradient_steps`, the target is the online network as it was after

@@ -22,7 +22,7 @@ PRESETS = ("paper", "fast")
 
 # Fields added after the first config.json / checkpoint files were written, with the value that
 # those runs had (they behaved as these defaults do).
-ADDED_FIELDS = {"target_update_gradient_steps": 0}
+ADDED_FIELDS = {"target_update_gradient_steps": 0, "tau": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,8 @@ class DQNConfig:
         target_update_gradient_steps: if > 0, copy the target every this many gradient steps
             instead, inside the training call (not SB3, whose copy is in `_on_step`, at most once
             per iteration: with many envs an iteration holds many updates); 0: SB3's rule.
+        tau: SB3's soft update coefficient: at each target update the target becomes
+            (1 - tau) target + tau online (`polyak_update`); 1 (SB3's DQN default): a copy.
         total_steps: transitions collected in the whole run (SB3's `total_timesteps`).
         n_envs: environments stepped in parallel (one iteration collects `n_envs` transitions).
         exploration_fraction: share of `total_steps` over which epsilon decays linearly.
@@ -66,6 +68,7 @@ class DQNConfig:
     gradient_steps: int = 1
     target_update_interval: int = 50
     target_update_gradient_steps: int = 0
+    tau: float = 1.0
     total_steps: int = 40_000
     n_envs: int = 1
     exploration_fraction: float = 0.1
@@ -91,6 +94,8 @@ class DQNConfig:
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be non-empty and positive, got "
                              f"{self.hidden_sizes}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
         if not 0.0 < self.exploration_fraction <= 1.0:

@@ -13,7 +13,8 @@ One iteration t (0-based) of the loop, in SB3's order (`OffPolicyAlgorithm.colle
    epsilon-greedy with epsilon = linear_epsilon(t * n / total_steps);
 2. step every env (auto-reset inside `env.step`) and store the transition, with the finished
    episode's last observation as s' and only *termination* as "done";
-3. copy the online parameters to the target network when (t + 1) % target_every == 0;
+3. copy the online parameters to the target network when (t + 1) % target_every == 0 (with
+   `tau` < 1, SB3's soft update: move the target a share tau toward them);
 4. when (t + 1) * n > learning_starts and (t + 1) % train_freq == 0: `gradient_steps` Adam
    steps on the Huber loss, each on a fresh uniform batch, gradients clipped to norm 10.
 
@@ -189,6 +190,16 @@ class Trainer:
         return linear_epsilon(progress, h.exploration_initial_eps, h.exploration_final_eps,
                               h.exploration_fraction)
 
+    def _target_update(self, params, target_params):
+        """SB3's `polyak_update(params, target_params, tau)`: the target moved to
+        (1 - tau) target + tau online; with tau = 1 (SB3's DQN default) the online parameters
+        themselves, a copy."""
+        tau = self.config.tau
+        if tau == 1.0:
+            return params
+        return jax.tree.map(lambda online, target: (1 - tau) * target + tau * online, params,
+                            target_params)
+
     def _gradient_step(self, params, target_params, opt_state, buffer: ReplayBuffer,
                        key: jax.Array, hyper: Hyper):
         batch = buffer_sample(buffer, key, self.config.batch_size)
@@ -220,7 +231,8 @@ class Trainer:
             params, opt_state, loss, q = self._gradient_step(params, target_params, opt_state,
                                                              buffer, key, hyper)
             if every:
-                target_params = jax.lax.cond((before + i + 1) % every == 0, lambda: params,
+                target_params = jax.lax.cond((before + i + 1) % every == 0,
+                                             lambda: self._target_update(params, target_params),
                                              lambda: target_params)
             return (params, opt_state, target_params), (loss, q)
 
@@ -264,8 +276,10 @@ class Trainer:
         # 3. target copy, before the update (SB3 calls _on_step at the end of the rollout);
         # with `target_update_gradient_steps` the copy is in the training call instead
         if not c.target_update_gradient_steps:
-            target_params = jax.lax.cond((t + 1) % h.target_every == 0, lambda: state.params,
-                                         lambda: state.target_params)
+            target_params = jax.lax.cond(
+                (t + 1) % h.target_every == 0,
+                lambda: self._target_update(state.params, state.target_params),
+                lambda: state.target_params)
             state = state.replace(target_params=target_params)
 
         # 4. train

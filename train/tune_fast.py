@@ -46,6 +46,7 @@ class Candidate:
     buffer_rows: int = 100
     target_every_updates: int = 0  # > 0: copy the target every this many updates instead
     hidden_sizes: tuple[int, ...] = (512, 512)
+    tau: float = 1.0  # < 1: SB3's soft target update
 
     @property
     def name(self) -> str:
@@ -54,7 +55,8 @@ class Candidate:
                 f"-R{self.buffer_rows}"
                 + ("" if not self.target_every_updates else f"-TU{self.target_every_updates}")
                 + ("" if self.hidden_sizes == (512, 512) else
-                   "-H" + "x".join(map(str, self.hidden_sizes))))
+                   "-H" + "x".join(map(str, self.hidden_sizes)))
+                + ("" if self.tau == 1.0 else f"-TAU{self.tau:g}"))
 
     def config(self) -> DQNConfig:
         n = self.n_envs
@@ -63,7 +65,7 @@ class Candidate:
                          learning_starts=self.warmup_iterations * n, batch_size=self.batch_size,
                          gradient_steps=self.gradient_steps,
                          target_update_interval=self.target_every * n,
-                         target_update_gradient_steps=self.target_every_updates,
+                         target_update_gradient_steps=self.target_every_updates, tau=self.tau,
                          total_steps=self.iterations * n, n_envs=n,
                          exploration_fraction=self.exploration_fraction, preset="candidate")
 
@@ -100,6 +102,8 @@ CANDIDATES = (
     dataclasses.replace(_MAIN, batch_size=128, gradient_steps=60),
     dataclasses.replace(_MAIN, target_every_updates=48),
     dataclasses.replace(_MAIN, target_every_updates=48, learning_rate=5e-4),
+    dataclasses.replace(_MAIN, target_every_updates=4, tau=0.1),
+    dataclasses.replace(_MAIN, target_every_updates=24, tau=0.5),
     dataclasses.replace(_MAIN, target_every_updates=24),
     dataclasses.replace(_MAIN, iterations=200, gradient_steps=60),
 )
