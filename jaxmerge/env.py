@@ -186,7 +186,7 @@ class IntentMerge:
     def _merge_neighbours(self, vehicles: VehicleState):
         """AV 1's front and rear neighbours on its lane, and the gaps to them (m)."""
         v = vehicles
-        objects = traffic.make_objects(v.position, jnp.cos(v.heading), jnp.sin(v.heading),
+        objects = traffic.make_objects(v.position, *dynamics.heading_trigonometry(v.heading),
                                        v.speed, v.target_speed, v.lane)
         front, rear = traffic.neighbours(objects, [0], v.lane[:1])
         me = objects[0]

@@ -95,13 +95,12 @@ def _on_lane_bits(s, r):
     return jnp.sum(jnp.where(on, LANE_BITS, 0), axis=-1).astype(jnp.int32)
 
 
-def make_objects(position, cos_heading, sin_heading, speed, target_speed,
-                 lane) -> tuple[RoadObject, ...]:
+def make_objects(position, cos, sin, speed, target_speed, lane) -> tuple[RoadObject, ...]:
     """The seven objects, in list order, from the vehicles' (6,) fields and the obstacle;
-    every field a scalar. cos_heading, sin_heading: (6,), computed once by the caller (see
-    `fusion`: otherwise XLA evaluates the trigonometry in every consumer of every field)."""
+    every field a scalar. cos, sin: (6,) of the headings, computed once by the caller
+    (`dynamics.heading_trigonometry`; see `fusion`: otherwise XLA evaluates the trigonometry
+    in every consumer of every field)."""
     dtype = position.dtype
-    cos, sin = cos_heading, sin_heading
     s, r = road.local_coordinates(position)  # (6, 9)
     on_lanes = _on_lane_bits(s, r)
     lane_x0 = jnp.asarray(road.LANE_X0, dtype)[lane]
