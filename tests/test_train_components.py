@@ -181,6 +181,10 @@ def test_config_is_frozen_hashable_and_round_trips():
     assert c.diff(c.replace(batch_size=64)) == {"batch_size": (c.batch_size, 64)}
     with pytest.raises(ValueError, match="unknown fields"):
         DQNConfig.from_dict({**c.to_dict(), "lr": 1.0})
+    # files written before a field was added load with the value those runs had
+    older = {k: v for k, v in c.to_dict().items() if k not in presets.ADDED_FIELDS}
+    assert DQNConfig.from_dict(older) == c
+    assert c.learning_rate_final is None  # no preset schedules the learning rate
 
 
 def test_fast_preset_keeps_updates_and_target_rhythm_across_n_envs():
@@ -312,3 +316,23 @@ def test_bench_update_times_the_training_call():
 
     out = timed_update(repeats=2, steps=2, runs=2)
     assert 0.0 < out["s_per_update"] <= out["s_per_update_median"]
+
+
+def test_tune_fast_aggregates_standard_error_is_over_seeds():
+    """The sweep's nominal figures per scenario: the mean over (seed, case) pairs, the standard
+    error of the per-seed means, and the crashing pairs; checked on a hand-made evaluation."""
+    from train.tune_fast import aggregates
+
+    returns = [[1.0, 3.0], [3.0, 5.0], [0.0, 0.0], [2.0, 2.0], [-1.0, -1.0]]
+    crashed = [[False, True], [False, False], [True, True], [False, False], [True, False]]
+    evaluation = {"runs": [{"seed": s, "sharing": sh} for s, sh in
+                           ((0, True), (1, True), (0, False), (1, False), (2, False))],
+                  "nominal": {"return": returns, "crashed": crashed}}
+    out = aggregates(evaluation)
+    assert out["sharing_nominal_return"] == 3.0  # per-seed means 2 and 4
+    assert out["sharing_nominal_return_se"] == pytest.approx(1.0)  # std sqrt(2), 2 seeds
+    assert out["sharing_nominal_crashes"] == 1
+    assert out["no_sharing_nominal_return"] == pytest.approx(1 / 3)  # per seed 0, 2, -1
+    assert out["no_sharing_nominal_return_se"] == pytest.approx(
+        np.std([0.0, 2.0, -1.0], ddof=1) / math.sqrt(3))
+    assert out["no_sharing_nominal_crashes"] == 3

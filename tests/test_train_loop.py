@@ -12,7 +12,7 @@ from test_train_toy_env import LENGTH, MAX_STEPS, TRAP, ChainEnv
 
 from train.config import DQNConfig
 from train.evaluation import greedy_episode
-from train.trainer import Trainer, make_train, stack_trees
+from train.trainer import Hyper, Trainer, learning_rate_at, make_train, stack_trees
 
 CONFIG = DQNConfig(hidden_sizes=(64, 64), learning_rate=1e-3, buffer_size=2000,
                    learning_starts=200, batch_size=32, gamma=0.95, train_freq=1,
@@ -156,6 +156,53 @@ def test_tau_must_be_a_share():
     for bad in (0.0, -0.1, 1.5):
         with pytest.raises(ValueError, match="tau"):
             CONFIG.replace(tau=bad)
+
+
+def test_learning_rate_schedule_is_sb3_linear_fn():
+    """`learning_rate_final` gives SB3's `get_linear_fn(start, end, 1.0)` at the progress
+    num_timesteps / total_timesteps after iteration t's env step; None keeps the rate exactly."""
+    start, end = 1e-3, 1e-4
+    scheduled = Hyper.of(CONFIG.replace(learning_rate=start, learning_rate_final=end))
+    constant = Hyper.of(CONFIG.replace(learning_rate=start))
+    n, total = CONFIG.n_envs, CONFIG.total_steps
+    for t in (0, 1, 57, total // n - 1, total // n + 3):
+        progress = min((t + 1) * n / total, 1.0)  # SB3: 1 - progress_remaining
+        want = start + progress * (end - start)
+        got = float(learning_rate_at(jnp.int32(t), n, scheduled))
+        assert got == pytest.approx(want, rel=1e-6)  # float32
+        assert float(learning_rate_at(jnp.int32(t), n, constant)) == np.float32(start)
+    with pytest.raises(ValueError, match="learning_rate_final"):
+        CONFIG.replace(learning_rate_final=-1e-4)
+
+
+def test_scheduled_rate_scales_the_first_adam_step(env):
+    """The trainer uses the scheduled rate: Adam's first step is lr * g / (|g| + eps), so from
+    the same state and batch the scheduled run's first update is the constant run's times
+    lr_t / lr, element by element."""
+    config = CONFIG.replace(learning_rate_final=0.0)
+    t = config.learning_starts // config.n_envs  # the first training call
+    deltas = []
+    for c in (CONFIG, config):
+        trainer = Trainer(c, env)
+        step = jax.jit(trainer.step)
+        state = trainer.init(jax.random.key(3))
+        for i in range(t):
+            state, _ = step(state, jnp.int32(i))
+        before = state.params
+        state, _ = step(state, jnp.int32(t))
+        assert int(state.num_updates) == c.gradient_steps
+        deltas.append(jax.tree.map(lambda a, b: np.asarray(a - b, np.float64), state.params,
+                                   before))
+    ratio = 1.0 - (t + 1) * config.n_envs / config.total_steps  # lr_t / lr
+    compared = 0
+    for const, sched in zip(jax.tree.leaves(deltas[0]), jax.tree.leaves(deltas[1]),
+                            strict=True):
+        moved = np.abs(const) > 0.1 * CONFIG.learning_rate
+        compared += int(moved.sum())
+        # float32: the parameters are ~0.1 and these steps > 1e-4, so each delta carries the
+        # rounding of a parameter, < 1e-8, i.e. < 1e-4 of the step
+        np.testing.assert_allclose(sched[moved], ratio * const[moved], rtol=1e-3)
+    assert compared > 1000  # of the 6,405 parameters (the chain's unused inputs get no step)
 
 
 @pytest.mark.parametrize("every, steps", [(3, 3), (6, 3), (4, 6)])

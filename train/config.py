@@ -22,7 +22,8 @@ PRESETS = ("paper", "fast")
 
 # Fields added after the first config.json / checkpoint files were written, with the value that
 # those runs had (they behaved as these defaults do).
-ADDED_FIELDS = {"target_update_gradient_steps": 0, "tau": 1.0}
+ADDED_FIELDS = {"target_update_gradient_steps": 0, "tau": 1.0,
+                "learning_rate_final": None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +32,12 @@ class DQNConfig:
 
     Attributes:
         hidden_sizes: widths of the MLP's hidden layers (ReLU), as SB3's `net_arch`.
-        learning_rate: Adam's step size (constant).
+        learning_rate: Adam's step size (at the start, and throughout unless
+            `learning_rate_final` is set).
+        learning_rate_final: None (SB3's default): a constant learning rate. A float: SB3's
+            linear schedule (`get_linear_fn(learning_rate, learning_rate_final, 1.0)`), read at
+            each training call with SB3's progress, num_timesteps / total_steps after that
+            iteration's env step.
         buffer_size: replay capacity in transitions (SB3 keeps `buffer_size // n_envs` rows of
             `n_envs` transitions each).
         learning_starts: transitions collected with uniformly random actions before the first
@@ -60,6 +66,7 @@ class DQNConfig:
 
     hidden_sizes: tuple[int, ...] = (512, 512)
     learning_rate: float = 5e-4
+    learning_rate_final: float | None = None
     buffer_size: int = 15_000
     learning_starts: int = 1_000
     batch_size: int = 32
@@ -94,6 +101,9 @@ class DQNConfig:
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be non-empty and positive, got "
                              f"{self.hidden_sizes}")
+        if self.learning_rate_final is not None and not self.learning_rate_final >= 0.0:
+            raise ValueError(f"learning_rate_final must be None or >= 0, got "
+                             f"{self.learning_rate_final}")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
         if not 0.0 <= self.gamma <= 1.0:

@@ -85,6 +85,7 @@ class Hyper:
     """
 
     learning_rate: jax.Array
+    learning_rate_final: jax.Array  # = learning_rate when the config's is None (constant)
     gamma: jax.Array
     exploration_initial_eps: jax.Array
     exploration_final_eps: jax.Array
@@ -101,17 +102,33 @@ class Hyper:
     def of(cls, config: DQNConfig) -> Hyper:
         floats = ("learning_rate", "gamma", "exploration_initial_eps", "exploration_final_eps",
                   "exploration_fraction", "max_grad_norm", "huber_delta", "adam_eps")
+        final = (config.learning_rate if config.learning_rate_final is None
+                 else config.learning_rate_final)
         return cls(**{name: jnp.asarray(getattr(config, name), jnp.float32) for name in floats},
+                   learning_rate_final=jnp.asarray(final, jnp.float32),
                    learning_starts=jnp.asarray(config.learning_starts, jnp.int32),
                    target_every=jnp.asarray(config.target_every, jnp.int32),
                    train_freq=jnp.asarray(config.train_freq, jnp.int32),
                    total_steps=jnp.asarray(config.total_steps, jnp.int32))
 
 
-def make_optimizer(hyper: Hyper) -> optax.GradientTransformation:
-    """SB3's: gradients clipped to a global norm (`clip_grad_norm_`), then Adam."""
+def make_optimizer(hyper: Hyper, learning_rate: jax.Array | None = None
+                   ) -> optax.GradientTransformation:
+    """SB3's: gradients clipped to a global norm (`clip_grad_norm_`), then Adam at
+    `learning_rate` (default `hyper.learning_rate`). The state does not depend on the rate, so a
+    scheduled rate is passed at each call (`learning_rate_at`), as SB3 sets the optimiser's."""
+    rate = hyper.learning_rate if learning_rate is None else learning_rate
     return optax.chain(optax.clip_by_global_norm(hyper.max_grad_norm),
-                       optax.adam(hyper.learning_rate, eps=hyper.adam_eps))
+                       optax.adam(rate, eps=hyper.adam_eps))
+
+
+def learning_rate_at(t: jax.Array, n_envs: int, hyper: Hyper) -> jax.Array:
+    """() the learning rate of iteration t's training call: SB3's `get_linear_fn` from
+    `learning_rate` to `learning_rate_final` over the whole run, at the progress
+    num_timesteps / total_steps = (t + 1) n_envs / total_steps (SB3 updates it after each env
+    step, before `train`). Constant, bit for bit, when the two rates are equal."""
+    progress = jnp.minimum((t + 1) * n_envs / hyper.total_steps.astype(jnp.float32), 1.0)
+    return hyper.learning_rate + progress * (hyper.learning_rate_final - hyper.learning_rate)
 
 
 def default_env():
@@ -201,11 +218,12 @@ class Trainer:
                             target_params)
 
     def _gradient_step(self, params, target_params, opt_state, buffer: ReplayBuffer,
-                       key: jax.Array, hyper: Hyper):
+                       key: jax.Array, hyper: Hyper, learning_rate: jax.Array):
         batch = buffer_sample(buffer, key, self.config.batch_size)
         (loss, aux), grads = jax.value_and_grad(dqn_loss, has_aux=True)(
             params, target_params, self.network.apply, batch, hyper.gamma, hyper.huber_delta)
-        updates, opt_state = make_optimizer(hyper).update(grads, opt_state, params)
+        updates, opt_state = make_optimizer(hyper, learning_rate).update(grads, opt_state,
+                                                                           params)
         return optax.apply_updates(params, updates), opt_state, loss, jnp.mean(aux["q"])
 
     def _updates_before(self, t: jax.Array, hyper: Hyper) -> jax.Array:
@@ -223,13 +241,14 @@ class Trainer:
         Q. Only what it changes goes in and out (no copy of the buffer in the cond)."""
         keys = jax.random.split(jax.random.fold_in(sample_key, t), self.config.gradient_steps)
         before = self._updates_before(t, hyper)
+        learning_rate = learning_rate_at(t, self.config.n_envs, hyper)
         every = self.config.target_update_gradient_steps  # static: SB3's rule (0) has no cond
 
         def one(carry, step):
             i, key = step
             params, opt_state, target_params = carry
             params, opt_state, loss, q = self._gradient_step(params, target_params, opt_state,
-                                                             buffer, key, hyper)
+                                                             buffer, key, hyper, learning_rate)
             if every:
                 target_params = jax.lax.cond((before + i + 1) % every == 0,
                                              lambda: self._target_update(params, target_params),

@@ -6,8 +6,9 @@ vmapped run) and evaluated the same way (nominal and jittered starts, JAX env); 
 `--out/tuning.csv`. The aggregates compared with the paper preset's run (`--baseline`, an
 `eval.json` of `python -m train.dqn --preset paper --seeds 5`):
 
-- nominal: mean over the 10 cases of the mean reward over seeds, and the number of
-  (seed, case) pairs that crash, per scenario;
+- nominal: mean over the 10 cases of the mean reward over seeds, its standard error over the
+  seeds (each seed's mean over the cases is one sample: the seeds are the independent runs),
+  and the number of (seed, case) pairs that crash, per scenario;
 - jittered: mean reward and mean per-episode crash rate over cases and seeds, per scenario.
 
     python -m train.tune_fast --out train/results/tuning --baseline runs/paper/eval.json
@@ -47,27 +48,34 @@ class Candidate:
     target_every_updates: int = 0  # > 0: copy the target every this many updates instead
     hidden_sizes: tuple[int, ...] = (512, 512)
     tau: float = 1.0  # < 1: SB3's soft target update
+    learning_rate_final: float | None = None  # a float: SB3's linear schedule down to it
+    final_eps: float = 0.05  # epsilon after the decay (SB3's exploration_final_eps)
 
     @property
     def name(self) -> str:
         return (f"E{self.n_envs}-I{self.iterations}-B{self.batch_size}-G{self.gradient_steps}"
                 f"-T{self.target_every}-LR{self.learning_rate:g}-X{self.exploration_fraction:g}"
-                f"-R{self.buffer_rows}"
+                f"-R{self.buffer_rows}-W{self.warmup_iterations}"
                 + ("" if not self.target_every_updates else f"-TU{self.target_every_updates}")
                 + ("" if self.hidden_sizes == (512, 512) else
                    "-H" + "x".join(map(str, self.hidden_sizes)))
-                + ("" if self.tau == 1.0 else f"-TAU{self.tau:g}"))
+                + ("" if self.tau == 1.0 else f"-TAU{self.tau:g}")
+                + ("" if self.learning_rate_final is None
+                   else f"-LRF{self.learning_rate_final:g}")
+                + ("" if self.final_eps == 0.05 else f"-EF{self.final_eps:g}"))
 
     def config(self) -> DQNConfig:
         n = self.n_envs
         return DQNConfig(hidden_sizes=self.hidden_sizes, learning_rate=self.learning_rate,
+                         learning_rate_final=self.learning_rate_final,
                          buffer_size=self.buffer_rows * n,
                          learning_starts=self.warmup_iterations * n, batch_size=self.batch_size,
                          gradient_steps=self.gradient_steps,
                          target_update_interval=self.target_every * n,
                          target_update_gradient_steps=self.target_every_updates, tau=self.tau,
                          total_steps=self.iterations * n, n_envs=n,
-                         exploration_fraction=self.exploration_fraction, preset="candidate")
+                         exploration_fraction=self.exploration_fraction,
+                         exploration_final_eps=self.final_eps, preset="candidate")
 
 
 def _grid(base: Candidate, **axes) -> tuple[Candidate, ...]:
@@ -106,6 +114,32 @@ CANDIDATES = (
     dataclasses.replace(_MAIN, target_every_updates=24, tau=0.5),
     dataclasses.replace(_MAIN, target_every_updates=24),
     dataclasses.replace(_MAIN, iterations=200, gradient_steps=60),
+    # 20 iterations of random actions before the first update (the iterations grow to 120, so
+    # that the updates stay 11,900): random episodes end at scattered times, which spreads the
+    # envs' episode phases (with one warm-up iteration all 4096 envs start together and,
+    # under one greedy policy, keep ending their episodes together).
+    dataclasses.replace(_MAIN, target_every_updates=48, iterations=120, warmup_iterations=20),
+    dataclasses.replace(_MAIN, target_every_updates=48, batch_size=128),
+    # SB3's linear learning-rate schedule, to 0 at the end: the last updates move the policy
+    # less, so the final policy depends less on where the last iteration's updates left it.
+    dataclasses.replace(_MAIN, target_every_updates=48, learning_rate_final=0.0),
+    dataclasses.replace(_MAIN, target_every_updates=48, learning_rate=2e-3,
+                        learning_rate_final=0.0),
+    # Twice the updates (23,562): the decaying rate's runs learned too slowly to converge.
+    dataclasses.replace(_MAIN, target_every_updates=48, gradient_steps=238),
+    # More iterations of fewer updates (the same ~11,900 updates): more rounds of acting on
+    # the improved policy and learning from what it did (100 iterations are ~8 episodes).
+    dataclasses.replace(_MAIN, target_every_updates=48, iterations=200, gradient_steps=60),
+    dataclasses.replace(_MAIN, target_every_updates=48, iterations=300, gradient_steps=40),
+    # More exploration after the decay: at 4096 envs each iteration's data comes from one
+    # near-greedy policy acting in every env, where 16 envs x 1000 iterations mix ~1000 policies.
+    dataclasses.replace(_MAIN, target_every_updates=48, final_eps=0.2),
+    # Over 5 seeds, 100 -> 200 -> 300 iterations (119 -> 60 -> 40 updates each, the buffer 25
+    # iterations) got worse step by step: the buffer then spans 2975 -> 1500 -> 1000 updates
+    # of policies. A buffer of the whole run; 300 iterations with a buffer of 3000 updates.
+    dataclasses.replace(_MAIN, target_every_updates=48, buffer_rows=100),
+    dataclasses.replace(_MAIN, target_every_updates=48, iterations=300, gradient_steps=40,
+                        buffer_rows=75),
 )
 
 
@@ -118,6 +152,10 @@ def aggregates(evaluation: dict[str, Any]) -> dict[str, float]:
     nominal_crash = np.array(evaluation["nominal"]["crashed"])
     for name, mask in (("sharing", sharing), ("no_sharing", ~sharing)):
         out[f"{name}_nominal_return"] = float(nominal_return[mask].mean())
+        per_seed = nominal_return[mask].mean(axis=1)
+        out[f"{name}_nominal_return_se"] = (
+            float(per_seed.std(ddof=1) / np.sqrt(per_seed.size)) if per_seed.size > 1
+            else float("nan"))
         out[f"{name}_nominal_crashes"] = int(nominal_crash[mask].sum())
         if evaluation.get("jittered"):
             out[f"{name}_jittered_return"] = float(
