@@ -152,6 +152,14 @@ def test_soft_target_update_is_sb3_polyak_update(env):
     assert moved >= 2  # the online network had moved away from the target: a real average
 
 
+def test_configs_differing_in_tau_do_not_share_a_program():
+    """`tau` is read when the loop is traced, so it is part of the key under which
+    `train.experiment` reuses compiled programs; traced numbers (the learning rates) are not."""
+    assert CONFIG.replace(tau=0.5).static_key() != CONFIG.static_key()
+    assert CONFIG.replace(learning_rate=3e-3, learning_rate_final=0.0).static_key() == \
+        CONFIG.static_key()
+
+
 def test_tau_must_be_a_share():
     for bad in (0.0, -0.1, 1.5):
         with pytest.raises(ValueError, match="tau"):

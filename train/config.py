@@ -145,10 +145,11 @@ class DQNConfig:
                    if (t + 1) % self.train_freq == 0)
 
     def static_key(self) -> tuple:
-        """The fields that fix the compiled program's shapes; configs equal here share one
-        program (the others are traced inputs, `train.trainer.Hyper`)."""
+        """The fields the compiled program is built from (its shapes, and `tau`, which
+        `Trainer._target_update` reads at trace time); configs equal here share one program
+        (the others are traced inputs, `train.trainer.Hyper`)."""
         return (self.hidden_sizes, self.n_envs, self.batch_size, self.buffer_rows,
-                self.gradient_steps, self.target_update_gradient_steps)
+                self.gradient_steps, self.target_update_gradient_steps, self.tau)
 
     # ---------------------------------------------------------------- (de)serialisation
     def replace(self, **changes: Any) -> DQNConfig:
