@@ -1,14 +1,14 @@
 """Stable-Baselines3's DQN, the paper's own stack, against this project's trainer.
 
-Three runs with the paper's hyperparameters (`train.config.paper()`), one after the other in
-this one process, so that their costs compare on a noisy machine:
+Three runs with the paper's hyperparameters (`train.agents.dqn.config.paper()`), one after
+the other in this one process, so that their costs compare on a noisy machine:
 
 (a) SB3 `DQN` on the highway-env reference `jaxmerge/IntentMerge-highway-v0` (the paper's
     stack);
 (b) SB3 `DQN` on the JAX simulator through its gymnasium adapter `jaxmerge/IntentMerge-v0`
     (`jaxmerge.gym_adapter`), one env stepped from Python, as SB3 steps any gymnasium env;
-(c) this project's trainer (`train.trainer`, the program `python -m train.dqn --preset paper`
-    runs), one run.
+(c) this project's trainer (`train.agents.dqn.train`, the program
+    `python -m train.dqn --preset paper` runs), one run.
 
 Each run is timed in two phases: the `learning_starts` steps of random actions before the
 first update, and the steps that each add one gradient step; set-up (model and env creation,
@@ -59,11 +59,11 @@ import jaxmerge
 from benchmarks.env_throughput import RESULTS, machine, write_section
 from jaxmerge import scenario as sc
 from jaxmerge.reference import IntentMergeEnv
-from train.config import DQNConfig, paper
+from train.agents.dqn.config import DQNConfig, paper
+from train.agents.dqn.train import Hyper, Trainer, stack_trees
 from train.evaluation import CASE_LABELS
 from train.networks import numpy_q_values
 from train.sharding import make_mesh
-from train.trainer import Hyper, Trainer, stack_trees
 
 RAW = Path(__file__).with_name("sb3_baseline.json")
 SECTION = "## Stable-Baselines3 baseline"
@@ -73,7 +73,7 @@ JAX_ENV_ID = "jaxmerge/IntentMerge-v0"
 RUN_LABELS = {
     "sb3_highway_env": "(a) SB3 DQN on highway-env (`IntentMerge-highway-v0`)",
     "sb3_jax_gym": "(b) SB3 DQN on the JAX env via the gymnasium adapter (`IntentMerge-v0`)",
-    "jaxmerge_paper": "(c) jaxmerge `paper` preset (`train.trainer`, jit + scan)",
+    "jaxmerge_paper": "(c) jaxmerge `paper` preset (`train.agents.dqn.train`, jit + scan)",
 }
 
 Policy = Callable[[np.ndarray], int]
@@ -188,7 +188,7 @@ def run_sb3(env_id: str, config: DQNConfig, sharing: bool, seed: int) -> tuple[d
 
 
 def run_jaxmerge(config: DQNConfig, sharing: bool, seed: int) -> tuple[dict, Policy]:
-    """Train one run of this project's DQN (`train.trainer`, as `train.experiment` runs it:
+    """Train one run of this project's DQN (`train.agents.dqn.train`, as `train.experiment` runs it:
     vmapped over runs, a compiled chunk of the scan at a time); (timings, greedy policy).
 
     The chunk length divides both phases, so one compiled chunk covers the run and the
@@ -312,7 +312,7 @@ def write_results(result: dict, path: Path = RESULTS) -> None:
              f" (1 / 5 / 15 min: {' / '.join(map(str, result['load_start']))}), at the end "
              f"{result['load_end'][0]}; the machine is shared with other jobs, and the load "
              "includes this benchmark's own process.", "",
-             f"The paper's hyperparameters (`train.config.paper()`: MLP "
+             f"The paper's hyperparameters (`train.agents.dqn.config.paper()`: MLP "
              f"{'x'.join(map(str, config['hidden_sizes']))} ReLU, lr {config['learning_rate']}, "
              f"buffer {config['buffer_size']:,}, learning_starts {config['learning_starts']:,}, "
              f"batch {config['batch_size']}, gamma {config['gamma']}, target every "

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from jaxmerge import scenario as sc
+from train.agents.dqn.config import DQNConfig
 from train.checkpoint import save_checkpoint
-from train.config import DQNConfig
 from train.evaluation import reference_episodes
 from train.networks import init_params, make_q_network
 

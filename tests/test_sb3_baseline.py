@@ -10,7 +10,7 @@ import math
 import pytest
 
 from jaxmerge import scenario as sc
-from train.config import paper
+from train.agents.dqn.config import paper
 from train.evaluation import CASE_LABELS
 
 pytest.importorskip("stable_baselines3")

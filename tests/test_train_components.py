@@ -11,12 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train import config as presets
-from train.buffer import Transition, buffer_add, buffer_init, buffer_sample
+from train.agents.dqn import config as presets
+from train.agents.dqn.buffer import Transition, buffer_add, buffer_init, buffer_sample
+from train.agents.dqn.config import DQNConfig
+from train.agents.dqn.losses import dqn_loss, linear_epsilon, td_targets
 from train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from train.config import DQNConfig
 from train.experiment import bin_metrics, chunk_length
-from train.losses import dqn_loss, linear_epsilon, td_targets
 from train.networks import flops_per_update, init_params, make_q_network
 
 GAMMA = 0.9
@@ -103,7 +103,7 @@ def test_linear_epsilon_matches_sb3_get_linear_fn():
 def test_paper_epsilon_reaches_final_at_four_thousand_steps():
     from test_train_toy_env import ChainEnv
 
-    from train.trainer import Trainer
+    from train.agents.dqn.train import Trainer
 
     trainer = Trainer(presets.paper(), ChainEnv())
     eps = np.array([float(trainer.epsilon(jnp.int32(t))) for t in (0, 1000, 2000, 4000, 39999)])
@@ -310,9 +310,9 @@ def test_chunk_length_prefers_divisors():
 
 # ------------------------------------------------------------------ bench
 def test_bench_update_times_the_training_call():
-    """`python -m train.bench --update` runs the trainer's training call on its own (a smoke
-    test: the timing itself depends on the machine)."""
-    from train.bench import timed_update
+    """`python -m train.agents.dqn.bench --update` runs the trainer's training call on its own
+    (a smoke test: the timing itself depends on the machine)."""
+    from train.agents.dqn.bench import timed_update
 
     out = timed_update(repeats=2, steps=2, runs=2)
     assert 0.0 < out["s_per_update"] <= out["s_per_update_median"]
@@ -321,7 +321,7 @@ def test_bench_update_times_the_training_call():
 def test_tune_fast_aggregates_standard_error_is_over_seeds():
     """The sweep's nominal figures per scenario: the mean over (seed, case) pairs, the standard
     error of the per-seed means, and the crashing pairs; checked on a hand-made evaluation."""
-    from train.tune_fast import aggregates
+    from train.agents.dqn.tune_fast import aggregates
 
     returns = [[1.0, 3.0], [3.0, 5.0], [0.0, 0.0], [2.0, 2.0], [-1.0, -1.0]]
     crashed = [[False, True], [False, False], [True, True], [False, False], [True, False]]

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from test_train_toy_env import ChainEnv
 
+from train.agents.dqn.config import DQNConfig
 from train.checkpoint import load_checkpoint
-from train.config import DQNConfig
 from train.experiment import ExperimentConfig, run_experiment
 
 CONFIG = DQNConfig(hidden_sizes=(32, 32), buffer_size=800, learning_starts=80, batch_size=16,

@@ -22,8 +22,8 @@ import jaxmerge
 from jaxmerge import scenario as sc
 from train import dqn
 from train import reproduce as rep
+from train.agents.dqn.config import DQNConfig
 from train.checkpoint import CheckpointError, load_checkpoint
-from train.config import DQNConfig
 from train.evaluation import nominal_starts, reference_episodes
 
 N_ENVS = 16

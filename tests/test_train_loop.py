@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from test_train_toy_env import LENGTH, MAX_STEPS, TRAP, ChainEnv
 
-from train.config import DQNConfig
+from train.agents.dqn.config import DQNConfig
+from train.agents.dqn.train import Hyper, Trainer, learning_rate_at, make_train, stack_trees
 from train.evaluation import greedy_episode
-from train.trainer import Hyper, Trainer, learning_rate_at, make_train, stack_trees
 
 CONFIG = DQNConfig(hidden_sizes=(64, 64), learning_rate=1e-3, buffer_size=2000,
                    learning_starts=200, batch_size=32, gamma=0.95, train_freq=1,

@@ -19,9 +19,9 @@ SCRIPT = textwrap.dedent("""
     import json, sys
     import jax, jax.numpy as jnp, numpy as np
     from test_train_toy_env import ChainEnv
-    from train.config import DQNConfig
+    from train.agents.dqn.config import DQNConfig
     from train.sharding import make_mesh
-    from train.trainer import Trainer, stack_trees
+    from train.agents.dqn.train import Trainer, stack_trees
 
     assert len(jax.devices()) == 4, jax.devices()
     env = ChainEnv()

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train.config import DQNConfig
+from train.agents.dqn.config import DQNConfig
 from train.networks import init_params, make_q_network
 
 FORMAT = "jaxmerge-dqn-checkpoint-v1"

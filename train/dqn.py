@@ -5,7 +5,7 @@
     python -m train.dqn --help
 
 Every run (a seed in a scenario) is trained by the same jitted, vmapped scan
-(`train.trainer`); with several devices, runs and envs are sharded over them
+(`train.agents.dqn.train`); with several devices, runs and envs are sharded over them
 (`train.sharding`). See `train.experiment` for the files written to `--out`.
 
 The library entry points are re-exported here: `make_train(config, env) -> train(key)`,
@@ -19,11 +19,11 @@ import sys
 import time
 from pathlib import Path
 
-from train import config as presets
-from train.config import DQNConfig
+from train.agents.dqn import config as presets
+from train.agents.dqn.config import DQNConfig
+from train.agents.dqn.train import make_train, make_trainer
 from train.evaluation import EvalConfig
 from train.experiment import ExperimentConfig, run_experiment
-from train.trainer import make_train, make_trainer
 
 __all__ = ["DQNConfig", "make_train", "make_trainer", "build_parser", "main"]
 

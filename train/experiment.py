@@ -34,12 +34,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from train.agents.dqn.config import DQNConfig
+from train.agents.dqn.train import METRIC_NAMES, BatchedTrainer, Hyper, Trainer, stack_trees
 from train.checkpoint import save_checkpoint
-from train.config import DQNConfig
 from train.evaluation import CASE_LABELS, EvalConfig, Evaluator, evaluate
 from train.plots import learning_curves
 from train.sharding import describe, make_mesh
-from train.trainer import METRIC_NAMES, BatchedTrainer, Hyper, Trainer, stack_trees
 
 CSV_COLUMNS = ("run", "seed", "sharing", "iteration", "env_steps", "episodes", "mean_return",
                "crash_rate", "merge_rate", "mean_length", "loss", "q_mean", "epsilon",
@@ -111,7 +111,7 @@ def bin_metrics(metrics: dict[str, np.ndarray], n_envs: int, points: int) -> lis
     """Per run, bins of iterations -> learning-curve rows (`CSV_COLUMNS` less run/seed/sharing).
 
     Args:
-        metrics: {name: (R, T)} per-iteration sums over envs (`train.trainer.METRIC_NAMES`).
+        metrics: {name: (R, T)} per-iteration sums over envs (the agent's `METRIC_NAMES`).
     """
     num_runs, total = metrics["episodes"].shape
     width = max(1, math.ceil(total / max(points, 1)))

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from train import config as presets
-from train.config import DQNConfig
+from train.agents.dqn import config as presets
+from train.agents.dqn.config import DQNConfig
 from train.evaluation import CASE_LABELS, EvalConfig
 from train.experiment import ExperimentConfig, run_experiment
 from train.plots import table1_comparison

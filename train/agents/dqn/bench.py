@@ -1,9 +1,9 @@
-"""`python -m train.bench`: the DQN's throughput against this machine's compute floor.
+"""`python -m train.agents.dqn.bench`: the DQN's throughput against this machine's compute floor.
 
-    python -m train.bench                       # matmul rate, floor, and a short paper-preset run
-    python -m train.bench --iterations 2000     # a longer timed run
-    python -m train.bench --run-json runs/paper/run.json   # compare a finished run instead
-    python -m train.bench --update              # one gradient step of the 10 runs, alone
+    python -m train.agents.dqn.bench    # matmul rate, floor, and a short paper-preset run
+    python -m train.agents.dqn.bench --iterations 2000    # a longer timed run
+    python -m train.agents.dqn.bench --run-json runs/paper/run.json   # a finished run instead
+    python -m train.agents.dqn.bench --update    # one gradient step of the 10 runs, alone
 
 The floor of the paper preset's 10 runs (5 seeds x 2 scenarios) is the matmul FLOPs of
 10 x 40,000 gradient steps (`train.networks.flops_per_update`, about 72 MFLOP each: online
@@ -29,10 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import config as presets
-from train.buffer import ReplayBuffer, Transition
+from train.agents.dqn import config as presets
+from train.agents.dqn.buffer import ReplayBuffer, Transition
+from train.agents.dqn.train import Hyper, Trainer, make_optimizer, stack_trees
 from train.networks import flops_per_update, init_params
-from train.trainer import Hyper, Trainer, make_optimizer, stack_trees
 
 
 def matmul_gflops(size: int = 2048, repeats: int = 20) -> float:
@@ -124,7 +124,7 @@ def timed_update(repeats: int = 7, steps: int = 20, runs: int = 10, obs_dim: int
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m train.bench", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m train.agents.dqn.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--iterations", type=int, default=500)
     parser.add_argument("--run-json", type=Path, default=None,

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from train.buffer import Transition
+from train.agents.dqn.buffer import Transition
 
 
 def td_targets(next_q_target: jax.Array, reward: jax.Array, terminated: jax.Array,

@@ -1,4 +1,4 @@
-"""`python -m train.tune_fast`: how the fast preset was chosen (a small, recorded sweep).
+"""`python -m train.agents.dqn.tune_fast`: how the fast preset was chosen (a small, recorded sweep).
 
 Each candidate is trained exactly as `train.reproduce` trains (both scenarios x 5 seeds in one
 vmapped run) and evaluated the same way (nominal and jittered starts, JAX env); its wall-clock
@@ -11,9 +11,9 @@ vmapped run) and evaluated the same way (nominal and jittered starts, JAX env); 
   and the number of (seed, case) pairs that crash, per scenario;
 - jittered: mean reward and mean per-episode crash rate over cases and seeds, per scenario.
 
-    python -m train.tune_fast --out train/results/tuning --baseline runs/paper/eval.json
-    python -m train.tune_fast --only B256-G2-T4     # one candidate
-    python -m train.tune_fast --only E4096 --seeds 1  # the main job's candidates, its seed 0
+    python -m train.agents.dqn.tune_fast --out train/results/tuning --baseline runs/paper/eval.json
+    python -m train.agents.dqn.tune_fast --only B256-G2-T4     # one candidate
+    python -m train.agents.dqn.tune_fast --only E4096 --seeds 1  # main job's candidates, seed 0
 """
 
 from __future__ import annotations
@@ -27,14 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from train.config import DQNConfig
+from train.agents.dqn.config import DQNConfig
 from train.evaluation import EvalConfig
 from train.experiment import ExperimentConfig, run_experiment
 
 
 @dataclasses.dataclass(frozen=True)
 class Candidate:
-    """A fast-preset candidate in per-iteration units (see `train.config.fast`)."""
+    """A fast-preset candidate in per-iteration units (see `train.agents.dqn.config.fast`)."""
 
     n_envs: int = 64
     iterations: int = 400
@@ -166,7 +166,8 @@ def aggregates(evaluation: dict[str, Any]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m train.tune_fast", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m train.agents.dqn.tune_fast",
+                                     description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("train/results/tuning"))
     parser.add_argument("--baseline", type=Path, default=None,

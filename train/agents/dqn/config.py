@@ -8,7 +8,7 @@ paper's `DQN(...)` call: `total_steps`, `buffer_size`, `learning_starts` and
 
 The derived properties (`num_iterations`, `buffer_rows`, ...) translate these to iterations of
 the scanned loop with SB3's arithmetic (`OffPolicyAlgorithm.learn`, `DQN._on_step`,
-`ReplayBuffer.__init__`); `train.trainer` uses only those.
+`ReplayBuffer.__init__`); `train.agents.dqn.train` uses only those.
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ class DQNConfig:
 
     @property
     def num_updates(self) -> int:
-        """Gradient steps in the whole run (see `train.trainer` for when they happen)."""
+        """Gradient steps in the whole run (see `train.agents.dqn.train` for when they happen)."""
         first = self.learning_starts // self.n_envs  # first iteration t with (t+1)*n_envs > ls
         return sum(self.gradient_steps for t in range(first, self.num_iterations)
                    if (t + 1) % self.train_freq == 0)
@@ -147,7 +147,7 @@ class DQNConfig:
     def static_key(self) -> tuple:
         """The fields the compiled program is built from (its shapes, and `tau`, which
         `Trainer._target_update` reads at trace time); configs equal here share one program
-        (the others are traced inputs, `train.trainer.Hyper`)."""
+        (the others are traced inputs, `train.agents.dqn.train.Hyper`)."""
         return (self.hidden_sizes, self.n_envs, self.batch_size, self.buffer_rows,
                 self.gradient_steps, self.target_update_gradient_steps, self.tau)
 
@@ -194,7 +194,7 @@ def paper() -> DQNConfig:
 
 # The fast preset, at its reference scale of FAST_N_ENVS envs per run, in iterations (one
 # iteration steps every env once). How these numbers were chosen: train/README.md, "Tuning the
-# fast preset" (`python -m train.tune_fast`).
+# fast preset" (`python -m train.agents.dqn.tune_fast`).
 FAST_N_ENVS = 16  # envs per run
 FAST_ITERATIONS = 3000  # iterations of the loop
 FAST_WARMUP_ITERATIONS = 60  # iterations of random actions before the first update

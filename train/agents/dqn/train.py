@@ -41,9 +41,9 @@ import optax
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from train.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
-from train.config import DQNConfig
-from train.losses import dqn_loss, linear_epsilon
+from train.agents.dqn.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
+from train.agents.dqn.config import DQNConfig
+from train.agents.dqn.losses import dqn_loss, linear_epsilon
 from train.networks import QNetwork, init_params, make_q_network
 
 METRIC_NAMES = ("episodes", "return_sum", "length_sum", "crashes", "merges", "loss", "q_mean",
