@@ -25,7 +25,7 @@ import numpy as np
 from jaxmerge import control, dynamics, road, traffic
 from jaxmerge import scenario as sc
 from jaxmerge.observation import observe
-from jaxmerge.reward import reward_terms
+from jaxmerge.reward import reward_terms, sender_reward_terms
 from jaxmerge.state import EnvParams, EnvState, VehicleState
 
 _TRIGGER_TABLE = np.array([list(sc.TRIGGERS[name]) or [sc.NO_TRIGGER] * 3
@@ -89,7 +89,7 @@ class IntentMerge:
             trigger_x=jnp.asarray(trigger_x, dtype), sender_fired=jnp.asarray(False),
             sharing=jnp.asarray(sharing, bool), step_count=jnp.asarray(0, jnp.int32),
             merged=jnp.asarray(False), merge_step=jnp.asarray(-1, jnp.int32),
-            episode_return=jnp.asarray(0.0, dtype))
+            episode_return=jnp.asarray(0.0, dtype), sender_return=jnp.asarray(0.0, dtype))
         return self.observe(state), state
 
     def _jittered_start(self, key, intent, trigger_x, params: EnvParams):
@@ -143,7 +143,10 @@ class IntentMerge:
         return action, fire
 
     def transition(self, state: EnvState, action):
-        """One policy step without auto-reset: (obs, state, reward, terminated, truncated, info)."""
+        """One policy step without auto-reset: (obs, state, reward, terminated, truncated, info).
+
+        `reward` is AV 1's; `info["sender_reward"]` is AV 2's (`reward.sender_reward_terms`),
+        `info["sender_rewards"]` its terms, and `state.sender_return` their running sum."""
         action = jnp.asarray(action, jnp.int32)
         sender, fire = self.sender_action(state)
         vehicles = dynamics.policy_step(state.vehicles, jnp.stack([action, sender]))
@@ -158,6 +161,10 @@ class IntentMerge:
             has_front=front, front_gap=gaps["front_gap"], has_rear=rear,
             rear_gap=gaps["rear_gap"], rear_speed=gaps["rear_speed"])
         reward = sum(terms.values())
+        # AV 2's reward (issue 12), from its own speed and crash at the end of the step.
+        sender_terms = sender_reward_terms(jnp, speed=vehicles.speed[1],
+                                           crashed=vehicles.crashed[1])
+        sender_reward = sum(sender_terms.values())
         terminated = vehicles.crashed[0] | (vehicles.position[0, 0] > sc.TERMINAL_X)
         truncated = (step_count >= sc.MAX_EPISODE_STEPS) & ~terminated
 
@@ -165,10 +172,13 @@ class IntentMerge:
             vehicles=vehicles, sender_fired=state.sender_fired | fire, step_count=step_count,
             merged=state.merged | merged_now,
             merge_step=jnp.where(merged_now, step_count, state.merge_step),
-            episode_return=state.episode_return + reward)
+            episode_return=state.episode_return + reward,
+            sender_return=state.sender_return + sender_reward)
         nan = jnp.asarray(jnp.nan, reward.dtype)
         info = {
             "rewards": terms,
+            "sender_reward": sender_reward,
+            "sender_rewards": sender_terms,
             "sender_action": sender,
             "merged_now": merged_now,
             "merged": state.merged,
@@ -202,12 +212,14 @@ class IntentMerge:
     def step(self, key, state: EnvState, action, params: EnvParams):
         """One policy step with auto-reset. Returns (obs, state, reward, terminated, truncated,
         info); `info` adds `final_obs` and the finished episode's `episode_return`,
-        `episode_length`, `episode_crashed`, `episode_merged` (valid where done)."""
+        `episode_sender_return` (AV 2's), `episode_length`, `episode_crashed`,
+        `episode_merged` (valid where done)."""
         obs, next_state, reward, terminated, truncated, info = self.transition(state, action)
         done = terminated | truncated
         reset_obs, reset_state = self.reset(key, params)
         info = dict(info, final_obs=obs, done=done,
                     episode_return=next_state.episode_return,
+                    episode_sender_return=next_state.sender_return,
                     episode_length=next_state.step_count,
                     episode_crashed=next_state.vehicles.crashed[0],
                     episode_merged=next_state.merged)

@@ -19,8 +19,9 @@ vmapped `IntentMerge.step`, whose auto-reset is gymnasium's `AutoresetMode.SAME_
 that terminates or truncates returns its next episode's first observation at once, the
 finished episode's last observation in ``infos["final_obs"]`` (an object array, None for the
 envs that go on, as `SyncVectorEnv` in SAME_STEP mode) and its totals in
-``infos["final_info"]`` (``episode_return``, ``episode_length``, ``crashed``, ``merged``), each
-with its mask (``"_final_obs"``, ``"_final_info"``); both keys are absent when no env is done.
+``infos["final_info"]`` (``episode_return``, ``episode_length``, ``crashed``, ``merged``,
+``sender_return``: AV 2's return), each with its mask (``"_final_obs"``, ``"_final_info"``);
+both keys are absent when no env is done.
 
 Inputs and outputs are numpy (float32 observations, float64 rewards, as gymnasium's vector
 envs return them), so any gymnasium or Stable-Baselines3 consumer works unchanged. The jitted
@@ -99,7 +100,8 @@ def _batch_step(key, state, actions, params: EnvParams):
     obs, state, reward, terminated, truncated, info = jax.vmap(
         _ENV.step, in_axes=(0, 0, 0, None))(keys[1:], state, actions, params)
     final = {name: info[name] for name in ("final_obs", "episode_return", "episode_length",
-                                           "episode_crashed", "episode_merged")}
+                                           "episode_crashed", "episode_merged",
+                                           "episode_sender_return")}
     return keys[0], obs, state, reward, terminated, truncated, final
 
 
@@ -173,6 +175,9 @@ class IntentMergeGymEnv(gymnasium.Env):
             "sender_action": int(info["sender_action"]),
             "policy_step": int(step_count),
             "rewards": {name: float(value) for name, value in info["rewards"].items()},
+            "sender_reward": float(info["sender_reward"]),
+            "sender_rewards": {name: float(value)
+                               for name, value in info["sender_rewards"].items()},
             "merged": bool(info["merged"]),
             "merge_step": int(info["merge_step"]),
             # None, not NaN, where there is no value, as the reference (nan != nan).
@@ -256,7 +261,8 @@ class IntentMergeVectorEnv(gymnasium.vector.VectorEnv):
             # Zero where not done, as `VectorEnv._add_info` fills the envs without the key.
             totals = {"episode_return": final["episode_return"],
                       "episode_length": final["episode_length"],
-                      "crashed": final["episode_crashed"], "merged": final["episode_merged"]}
+                      "crashed": final["episode_crashed"], "merged": final["episode_merged"],
+                      "sender_return": final["episode_sender_return"]}
             infos = {"final_obs": final_obs, "_final_obs": done,
                      "final_info": {name: np.where(done, value, np.zeros_like(value))
                                     for name, value in totals.items()},

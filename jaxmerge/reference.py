@@ -6,8 +6,9 @@ update loop; it changes only what the paper and SCENARIO.md say:
 - the vehicles, in `road.vehicles` slot order: AV 1 (`MDPVehicle`, the action), AV 2
   (`MDPVehicle` driven by its intent rule), four `IDMVehicle` humans, placed by a `Scenario`;
 - every lane's speed limit is 30 m/s, and neighbours are searched on connected lanes;
-- the observation (`jaxmerge.observation`) and the reward (`jaxmerge.reward`), shared with the
-  JAX simulator; termination on a crash of AV 1 or x > 370 m, truncation after 20 policy steps.
+- the observation (`jaxmerge.observation`) and the rewards (`jaxmerge.reward`: AV 1's, the
+  step's reward, and AV 2's, ``info["sender_reward"]``), shared with the JAX simulator;
+  termination on a crash of AV 1 or x > 370 m, truncation after 20 policy steps.
 
 Registered as ``jaxmerge/IntentMerge-highway-v0`` on ``import jaxmerge``.
 """
@@ -27,7 +28,7 @@ from highway_env.vehicle.graphics import VehicleGraphics
 
 from jaxmerge import scenario as sc
 from jaxmerge.observation import observe
-from jaxmerge.reward import reward_terms
+from jaxmerge.reward import reward_terms, sender_reward_terms
 
 SENDER_SLOT = 1
 # The merge's figures in `step`'s info: gaps (m) to AV 1's front and rear neighbours, their
@@ -183,11 +184,18 @@ class IntentMergeEnv(MergeEnv):
         self.policy_steps += 1
         terms, merge_info = self._reward_terms()
         reward = float(sum(terms.values()))
+        sender_terms = self._sender_reward_terms()
         terminated = self._is_terminated()
         truncated = self._is_truncated() and not terminated
         obs = self.observation_type.observe()
-        info = self._step_info(action, sender_action, terms, merge_info)
+        info = self._step_info(action, sender_action, terms, merge_info, sender_terms)
         return obs, reward, terminated, truncated, info
+
+    def _sender_reward_terms(self) -> dict[str, float]:
+        """AV 2's reward terms at the end of the policy step (`reward.sender_reward_terms`)."""
+        terms = sender_reward_terms(np, speed=float(self.sender.speed),
+                                    crashed=bool(self.sender.crashed))
+        return {name: float(value) for name, value in terms.items()}
 
     def _reward_terms(self) -> tuple[dict[str, float], dict[str, Any]]:
         av1 = self.vehicle
@@ -225,12 +233,14 @@ class IntentMergeEnv(MergeEnv):
     def _is_truncated(self) -> bool:
         return self.policy_steps >= sc.MAX_EPISODE_STEPS
 
-    def _step_info(self, action, sender_action, terms, merge_info) -> dict:
+    def _step_info(self, action, sender_action, terms, merge_info, sender_terms) -> dict:
         return {
             "action": int(action),
             "sender_action": int(sender_action),
             "policy_step": self.policy_steps,
             "rewards": terms,
+            "sender_reward": float(sum(sender_terms.values())),  # AV 2's (issue 12)
+            "sender_rewards": sender_terms,
             "merged": self.merged,
             "merge_step": self.merge_step,
             **merge_info,

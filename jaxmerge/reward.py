@@ -1,4 +1,4 @@
-"""AV 1's reward, one function for both simulators.
+"""AV 1's reward and AV 2's, one function each for both simulators.
 
 The paper's reward r = r^s + r^l + r^c + r^m, with r^m = r^q + r^f + r^r + r^e paid once, at the
 policy step of the merge. SCENARIO.md's decisions: r^s uses AV 1's speed at the end of the
@@ -7,16 +7,22 @@ crashed; the merge is the first policy step at whose end AV 1 is on a highway la
 number of policy steps so far; gaps are along-lane distances between centres to AV 1's
 neighbours on its lane, floored at 0.1 m; no neighbour, no gap term.
 
-`reward_terms` takes the array module (`numpy` or `jax.numpy`) first, so both simulators share
-the arithmetic; each simulator only extracts the inputs from its own state.
+AV 2's reward (`sender_reward_terms`, a decision for issue 12, the sender choosing its intent;
+`scenario.SenderRewardCoefficients`): r2 = r2^s + r2^c per policy step, highway-env's
+`HighwayEnv._rewards` speed and collision terms on the receiver's scale.
+
+`reward_terms` and `sender_reward_terms` take the array module (`numpy` or `jax.numpy`) first,
+so both simulators share the arithmetic; each simulator only extracts the inputs from its own
+state.
 """
 
 from __future__ import annotations
 
-from jaxmerge.scenario import REWARD, RewardCoefficients
+from jaxmerge.scenario import REWARD, SENDER_REWARD, RewardCoefficients, SenderRewardCoefficients
 
 TERM_NAMES = ("speed", "right_lane", "collision", "quick_merge", "front_gap", "rear_gap",
               "merge_speed")
+SENDER_TERM_NAMES = ("speed", "collision")
 
 
 def reward_terms(xp, speed, on_right_lane, crashed, merged_now, merge_step, has_front, front_gap,
@@ -57,4 +63,34 @@ def reward_terms(xp, speed, on_right_lane, crashed, merged_now, merge_step, has_
         "rear_gap": xp.where(merged_now & has_rear, rear_term, zero),
         "merge_speed": xp.where(merged_now,
                                 c.merge_speed * xp.abs(c.v_target - speed) / c.v_target, zero),
+    }
+
+
+def sender_reward_terms(xp, speed, crashed, coeffs: SenderRewardCoefficients = SENDER_REWARD):
+    """Each term of AV 2's reward for one policy step (broadcasts over leading batch axes).
+
+    highway-env's `HighwayEnv._rewards` terms, weighted as its `_reward` weighs them (the sum
+    of coefficient x term; no `normalize_reward`, no `on_road_reward` factor: AV 2 never
+    leaves the road):
+    speed = coeffs.speed * clip(lmap(v, [v_min, v_max], [0, 1]), 0, 1) (`high_speed_reward`;
+    `utils.lmap`'s arithmetic, (v - v_min) * (1 - 0) / (v_max - v_min)), and
+    collision = coeffs.collision where crashed (`collision_reward`).
+
+    Args:
+        xp: `numpy` or `jax.numpy`.
+        speed: (...) AV 2's speed at the end of the step (m/s).
+        crashed: (...) bool, AV 2 is crashed at the end of the step.
+        coeffs: the coefficients (`scenario.SENDER_REWARD`).
+
+    Returns:
+        dict from `SENDER_TERM_NAMES` to (...) arrays (reward units, speed's dtype); their sum
+        is AV 2's reward, in [collision, speed] (-5 to 0.275 per step by default).
+    """
+    c = coeffs
+    speed = xp.asarray(speed)
+    scaled = (speed - c.v_min) / (c.v_max - c.v_min)  # utils.lmap(v, [v_min, v_max], [0, 1])
+    zero = xp.zeros_like(speed)
+    return {
+        "speed": c.speed * xp.clip(scaled, 0.0, 1.0),
+        "collision": xp.where(crashed, c.collision, zero),
     }

@@ -2,7 +2,8 @@
 
 This module is the single place where the scenario is written down (see the project's
 `SCENARIO.md`): the road of highway-env's `MergeEnv`, the six vehicles and where they start,
-the sender's intents and trigger positions, and the receiver's reward coefficients. Both the
+the sender's intents and trigger positions, the receiver's reward coefficients and the
+sender's (`SENDER_REWARD`, a decision for issue 12: the sender chooses its intent). Both the
 highway-env reference (`jaxmerge.reference`) and the JAX simulator read from here, so a
 change here changes both.
 
@@ -187,6 +188,41 @@ class RewardCoefficients:
 
 
 REWARD = RewardCoefficients()
+
+
+@dataclasses.dataclass(frozen=True)
+class SenderRewardCoefficients:
+    """AV 2's (the sender's) reward per policy step: r2 = r2^s + r2^c (decision, issue 12).
+
+    The paper gives AV 2 no reward (it follows its intent rule). For a sender that chooses its
+    intent, the reward follows highway-env's `HighwayEnv._rewards` / `_reward` (highway_env/envs/
+    highway_env.py), the library's reward for a vehicle driving on a highway:
+    r2^s = speed * clip(lmap(v2, [v_min, v_max], [0, 1]), 0, 1) (its `high_speed_reward`) and
+    r2^c = collision when AV 2 is crashed (its `collision_reward`). The coefficients are on
+    the receiver's scale (the paper's beta^s and beta^c), so that AV 1's and AV 2's returns
+    are comparable when a user weighs them (omega); no merge or lane terms (AV 2 does not
+    merge; highway-env's `right_lane_reward` would pay AV 2 for refusing LANE_LEFT).
+
+    v2 is AV 2's speed at the end of the policy step (m/s), as r^s reads AV 1's. highway-env
+    maps the forward speed v cos(heading) instead (its issue #268, against rewarding zigzags);
+    AV 2 turns only in its one lane change, by at most 0.056 rad at a policy step's end
+    (measured on the reference, LANE_LEFT cases), where the two differ by < 7e-4 per step.
+    """
+
+    # highway-env's `high_speed_reward` coefficient (its default 0.4) at the paper's beta^s:
+    # at v_max AV 2 earns per step what AV 1 earns at its own top speed, 30 m/s.
+    speed: float = 0.275
+    # highway-env's `collision_reward` (its default -1) at the paper's beta^c. Paid at every
+    # policy step at whose end AV 2 is crashed, as r^c is for AV 1; a crash of AV 2 alone does
+    # not end the episode (SCENARIO.md), so it is paid again at each remaining step.
+    collision: float = -5.0
+    # m/s: highway-env's `reward_speed_range`, here AV 2's target-speed range (20-40 m/s,
+    # `AV2_TARGET_SPEEDS`), mapped to [0, 1] by `utils.lmap` and clipped, as `_rewards` does.
+    v_min: float = AV2_TARGET_SPEEDS[0]
+    v_max: float = AV2_TARGET_SPEEDS[-1]
+
+
+SENDER_REWARD = SenderRewardCoefficients()
 
 
 # --------------------------------------------------------------------------------------------

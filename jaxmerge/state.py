@@ -60,7 +60,8 @@ class EnvState:
         step_count: () int32 policy steps taken in this episode.
         merged: () bool, AV 1 has merged.
         merge_step: () int32 policy step of the merge (t_m), -1 before.
-        episode_return: () sum of rewards so far.
+        episode_return: () sum of AV 1's rewards so far.
+        sender_return: () sum of AV 2's rewards so far (`reward.sender_reward_terms`).
     """
 
     vehicles: VehicleState
@@ -72,6 +73,7 @@ class EnvState:
     merged: chex.Array
     merge_step: chex.Array
     episode_return: chex.Array
+    sender_return: chex.Array
 
     # Convenience views, per vehicle slot (highway-env's order).
     @property

@@ -48,7 +48,7 @@ from jaxmerge import dynamics
 from jaxmerge import scenario as sc
 from jaxmerge.env import IntentMerge
 from jaxmerge.reference import IntentMergeEnv
-from jaxmerge.reward import TERM_NAMES
+from jaxmerge.reward import SENDER_TERM_NAMES, TERM_NAMES
 from parity_tests import translate as tr
 
 A = sc.ACTION_ID
@@ -57,9 +57,12 @@ LEFT_HIGHWAY_LANES = tuple(sc.LANE_ID[(f, t, 0)] for f, t in (("a", "b"), ("b", 
 RIGHT_HIGHWAY_LANES = sc.RIGHT_HIGHWAY_LANE_IDS
 PLAN_KINDS = ("merge", "lane_change", "cut_in", "weave", "obstacle", "random", "truncation")
 
-# Per-step outputs compared besides the state: reward and its terms (reward units), the
-# observation (normalised), the merge info (m, m/s; nan when absent), and the flags.
+# Per-step outputs compared besides the state: reward and its terms (reward units), AV 2's
+# reward and its terms (`info["sender_reward"]`, `info["sender_rewards"]`), the observation
+# (normalised), the merge info (m, m/s; nan when absent), and the flags.
+SENDER_OUTPUTS = ("sender_reward",) + tuple(f"sender_reward_{name}" for name in SENDER_TERM_NAMES)
 OUTPUT_CONTINUOUS = (("reward",) + tuple(f"reward_{name}" for name in TERM_NAMES)
+                     + SENDER_OUTPUTS
                      + ("obs", "front_gap", "rear_gap", "front_speed", "rear_speed",
                         "speed_at_merge"))
 OUTPUT_DISCRETE = ("terminated", "truncated", "av2_crashed")
@@ -72,7 +75,8 @@ EVENTS = ("merge", "highway_lane_change", "human_lane_change", "sender_action",
 
 # float64: the issue's tolerances, 1e-6 in every continuous field's unit (m, rad, m/s, s,
 # reward, normalised observation). Measured errors are at most 2e-12 (benchmarks/parity.json):
-# the simulators evaluate the same float64 expressions, up to a few ulps of rounding.
+# the simulators evaluate the same float64 expressions, up to a few ulps of rounding. AV 2's
+# reward and return (issue 12): at most 5.6e-17 and 4.4e-16 (full set, 2026-12-16).
 FLOAT64_TOLERANCE = 1e-6
 FLOAT64_TOLERANCES = {name: FLOAT64_TOLERANCE for name in STEP_CONTINUOUS}
 
@@ -99,6 +103,12 @@ FLOAT32_TOLERANCES = {
 # of gap error) dominating.
 FLOAT32_TOLERANCES |= {name: 1e-3 for name in STEP_CONTINUOUS
                        if name == "reward" or name.startswith("reward_")}
+# AV 2's reward (issue 12): its speed term moves 0.275 / 20 = 0.01375 per m/s of AV 2's speed
+# error, so the speed tolerance (1e-3 m/s) allows 1.4e-5 per step, and its return, a sum of
+# <= 20 steps, 2.8e-4; its collision term is exact or off by 5 (a crash flag, compared exactly
+# anyway). Measured on the full set (`python -m parity_tests.report`, 2026-12-16): 2.3e-7 per
+# step (the speed term 2.1e-7 / 1.6e-7) and 1.1e-6 / 3.2e-7 in the return, open loop / one step.
+FLOAT32_TOLERANCES |= {name: 1e-4 for name in SENDER_OUTPUTS} | {"sender_return": 1e-3}
 assert set(FLOAT32_TOLERANCES) == set(STEP_CONTINUOUS)
 
 CHUNK = 64  # states per JAX call: a fixed batch shape, so each dtype compiles once
@@ -274,9 +284,12 @@ def new_reference_env(spec: EpisodeSpec) -> IntentMergeEnv:
 def _outputs(reward, terminated, truncated, obs, info) -> dict[str, np.ndarray]:
     out = {"reward": np.float64(reward), "obs": np.asarray(obs, np.float32),
            "terminated": np.bool_(terminated), "truncated": np.bool_(truncated),
-           "av2_crashed": np.bool_(info["av2_crashed"])}
+           "av2_crashed": np.bool_(info["av2_crashed"]),
+           "sender_reward": np.float64(info["sender_reward"])}
     for name in TERM_NAMES:
         out[f"reward_{name}"] = np.float64(info["rewards"][name])
+    for name in SENDER_TERM_NAMES:
+        out[f"sender_reward_{name}"] = np.float64(info["sender_rewards"][name])
     for name in ("front_gap", "rear_gap", "front_speed", "rear_speed", "speed_at_merge"):
         out[name] = np.float64(math.nan if info[name] is None else info[name])  # None: absent
     return out
@@ -324,14 +337,15 @@ def run_reference(spec: EpisodeSpec) -> Episode:
     policy = make_policy(spec)
     reset_obs = env.observation_type.observe()
     episode = Episode(spec, [], tr.snapshot_reference(env), reset_obs, [], [], [], set())
-    episode_return = 0.0
+    episode_return = sender_return = 0.0
     for k in range(sc.MAX_EPISODE_STEPS):
         action = policy(env, k)
-        episode.before.append(tr.snapshot_reference(env, episode_return))
+        episode.before.append(tr.snapshot_reference(env, episode_return, sender_return))
         obs, reward, terminated, truncated, info = env.step(action)
         episode_return += reward
+        sender_return += info["sender_reward"]
         episode.actions.append(action)
-        episode.after.append(tr.snapshot_reference(env, episode_return))
+        episode.after.append(tr.snapshot_reference(env, episode_return, sender_return))
         episode.outputs.append(_outputs(reward, terminated, truncated, obs, info))
         if terminated or truncated:
             break
@@ -347,9 +361,12 @@ def _stack(trees):
 def _jax_outputs(obs, reward, terminated, truncated, info) -> dict[str, np.ndarray]:
     out = {"reward": np.asarray(reward, np.float64), "obs": np.asarray(obs, np.float32),
            "terminated": np.asarray(terminated), "truncated": np.asarray(truncated),
-           "av2_crashed": np.asarray(info["av2_crashed"])}
+           "av2_crashed": np.asarray(info["av2_crashed"]),
+           "sender_reward": np.asarray(info["sender_reward"], np.float64)}
     for name in TERM_NAMES:
         out[f"reward_{name}"] = np.asarray(info["rewards"][name], np.float64)
+    for name in SENDER_TERM_NAMES:
+        out[f"sender_reward_{name}"] = np.asarray(info["sender_rewards"][name], np.float64)
     for name in ("front_gap", "rear_gap", "front_speed", "rear_speed", "speed_at_merge"):
         out[name] = np.asarray(info[name], np.float64)
     return out

@@ -149,13 +149,17 @@ def _divergence_lines(fig: dict) -> list[str]:
 def markdown(fig: dict) -> str:
     f64, f32 = fig["float64"], fig["float32"]
     m, sec, n = fig["machine"], fig["seconds"], fig["episodes"]
-    fields = tr.CONTINUOUS + ("reward", "obs")
+    # AV 2's reward (issue 12) beside AV 1's; a JSON written before it had no such fields
+    # (`--render-only` of an older run leaves their rows out).
+    fields = [name for name in tr.CONTINUOUS + ("reward", "sender_reward", "obs")
+              if name in f64["max_error"]["open_loop"]]
     within64, match64 = f64["episodes_within_tolerance"], f64["share_all_discrete_match"]
     low, high = min(fig["coverage"]["cases"].values()), max(fig["coverage"]["cases"].values())
     times = f"{low}" if low == high else f"{low}-{high}"
 
     def unit(name):
-        return tr.UNITS.get(name, "reward" if name == "reward" else "normalised")
+        return tr.UNITS.get(name, "reward" if name in ("reward", "sender_reward") else
+                            "normalised")
 
     lines = [
         SECTION,

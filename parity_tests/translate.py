@@ -21,6 +21,7 @@ Fields (vehicle fields are (6,) or (6, 2), in `road.vehicles` slot order):
 | crashed | (6,) | bool | `v.crashed` | discrete |
 | has_impact | (6,) | bool | `v.impact is not None` | discrete |
 | episode_return | () | reward | the sum of the episode's rewards (the caller's) | continuous |
+| sender_return | () | reward | the sum of AV 2's rewards (the caller's) | continuous |
 | sender_fired, merged | () | bool | `env.sender_fired`, `env.merged` | discrete |
 | step_count, merge_step | () | policy steps | `env.policy_steps`, `env.merge_step` | discrete |
 | intent, trigger_x, sharing | () | id, m, bool | `env.scenario` | constant |
@@ -41,7 +42,7 @@ from jaxmerge.state import EnvState, VehicleState
 
 VEHICLE_CONTINUOUS = ("position", "heading", "speed", "target_speed", "impact", "timer")
 VEHICLE_DISCRETE = ("lane", "target_lane", "crashed", "has_impact")
-EPISODE_CONTINUOUS = ("episode_return",)
+EPISODE_CONTINUOUS = ("episode_return", "sender_return")
 EPISODE_DISCRETE = ("sender_fired", "merged", "step_count", "merge_step")
 CONSTANT = ("intent", "trigger_x", "sharing")
 CONTINUOUS = VEHICLE_CONTINUOUS + EPISODE_CONTINUOUS
@@ -49,14 +50,16 @@ DISCRETE = VEHICLE_DISCRETE + EPISODE_DISCRETE + CONSTANT
 FIELDS = CONTINUOUS + DISCRETE
 VEHICLE_FIELDS = VEHICLE_CONTINUOUS + VEHICLE_DISCRETE
 UNITS = {"position": "m", "heading": "rad", "speed": "m/s", "target_speed": "m/s",
-         "impact": "m", "timer": "s", "episode_return": "reward"}
+         "impact": "m", "timer": "s", "episode_return": "reward", "sender_return": "reward"}
 
 Snapshot = dict[str, np.ndarray]
 
 
-def snapshot_reference(env: IntentMergeEnv, episode_return: float = 0.0) -> Snapshot:
-    """The reference's state as a snapshot (float64). `episode_return` is the caller's running
-    sum of rewards (the reference env does not keep one)."""
+def snapshot_reference(env: IntentMergeEnv, episode_return: float = 0.0,
+                       sender_return: float = 0.0) -> Snapshot:
+    """The reference's state as a snapshot (float64). `episode_return` and `sender_return` are
+    the caller's running sums of the rewards and of `info["sender_reward"]` (the reference env
+    keeps neither)."""
     vehicles = env.road.vehicles
     if len(vehicles) != sc.NUM_VEHICLES:
         raise ValueError(f"the reference road holds {len(vehicles)} vehicles, expected "
@@ -79,6 +82,7 @@ def snapshot_reference(env: IntentMergeEnv, episode_return: float = 0.0) -> Snap
         "crashed": np.array([bool(v.crashed) for v in vehicles]),
         "has_impact": np.array([v.impact is not None for v in vehicles]),
         "episode_return": np.asarray(episode_return, dtype=np.float64),
+        "sender_return": np.asarray(sender_return, dtype=np.float64),
         "sender_fired": np.asarray(bool(env.sender_fired)),
         "merged": np.asarray(bool(env.merged)),
         "step_count": np.asarray(env.policy_steps, dtype=np.int32),
@@ -96,7 +100,8 @@ def snapshot_jax(state: EnvState) -> Snapshot:
         "position": v.position, "heading": v.heading, "speed": v.speed,
         "target_speed": v.target_speed, "impact": v.impact, "timer": v.timer, "lane": v.lane,
         "target_lane": v.target_lane, "crashed": v.crashed, "has_impact": v.has_impact,
-        "episode_return": state.episode_return, "sender_fired": state.sender_fired,
+        "episode_return": state.episode_return, "sender_return": state.sender_return,
+        "sender_fired": state.sender_fired,
         "merged": state.merged, "step_count": state.step_count, "merge_step": state.merge_step,
         "intent": state.intent, "trigger_x": state.trigger_x, "sharing": state.sharing,
     }
@@ -128,13 +133,13 @@ def state_from_snapshot(snapshot: Mapping[str, np.ndarray], dtype=None) -> EnvSt
     return EnvState(vehicles=vehicles, intent=i("intent"), trigger_x=f("trigger_x"),
                     sender_fired=b("sender_fired"), sharing=b("sharing"),
                     step_count=i("step_count"), merged=b("merged"), merge_step=i("merge_step"),
-                    episode_return=f("episode_return"))
+                    episode_return=f("episode_return"), sender_return=f("sender_return"))
 
 
 def jax_state_from_reference(env: IntentMergeEnv, episode_return: float = 0.0,
-                             dtype=None) -> EnvState:
+                             dtype=None, sender_return: float = 0.0) -> EnvState:
     """The JAX `EnvState` equal to the reference env's current state (see the module table)."""
-    return state_from_snapshot(snapshot_reference(env, episode_return), dtype)
+    return state_from_snapshot(snapshot_reference(env, episode_return, sender_return), dtype)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -52,9 +52,13 @@ def warnings_as_errors():
 def _compare_info(ref: dict, ours: dict, where: str) -> None:
     assert set(ours) == set(ref), where
     for key, value in ref.items():
-        if key == "rewards":
+        if key in ("rewards", "sender_rewards"):
+            assert set(ours[key]) == set(value), (where, key)
             for name in value:
                 assert ours[key][name] == pytest.approx(value[name], abs=REWARD_ATOL), (where, name)
+        elif key == "sender_reward":
+            # AV 2's reward (issue 12); parity measured in parity_tests (far below REWARD_ATOL).
+            assert ours[key] == pytest.approx(value, abs=REWARD_ATOL), (where, key)
         elif key in ("front_gap", "rear_gap"):
             assert (ours[key] is None) == (value is None), (where, key)
             if value is not None:
@@ -208,6 +212,7 @@ def test_vector_same_step_autoreset(vector_env):
         singles.append(single)
     rng = np.random.default_rng(0)
     returns, lengths = np.zeros(NUM_ENVS), np.zeros(NUM_ENVS, int)
+    sender_returns = np.zeros(NUM_ENVS)  # AV 2's, from the single envs' infos
     first_episode = np.ones(NUM_ENVS, bool)
     episodes = 0
     for _ in range(sc.MAX_EPISODE_STEPS + 5):  # every env ends at least one episode
@@ -223,6 +228,7 @@ def test_vector_same_step_autoreset(vector_env):
             np.testing.assert_allclose(last, single[0], atol=1e-4)
             assert single[1] == pytest.approx(rewards[i], abs=1e-4)
             assert single[2:4] == (terminated[i], truncated[i])
+            sender_returns[i] += single[4]["sender_reward"]
         if not done.any():
             assert "final_obs" not in infos
             continue
@@ -241,6 +247,8 @@ def test_vector_same_step_autoreset(vector_env):
             assert final["episode_length"][i] == lengths[i] == infos["episode"]["l"][i]
             assert final["episode_return"][i] == pytest.approx(returns[i], abs=1e-4)
             assert infos["episode"]["r"][i] == pytest.approx(returns[i])
+            if first_episode[i]:  # AV 2's return, against the single env's episode
+                assert final["sender_return"][i] == pytest.approx(sender_returns[i], abs=1e-4)
         returns[done], lengths[done] = 0.0, 0
         first_episode &= ~done
     assert not first_episode.any() and episodes >= NUM_ENVS
