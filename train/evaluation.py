@@ -19,7 +19,9 @@ until it terminates or is truncated (`MAX_EPISODE_STEPS` policy steps at most).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import hashlib
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -166,18 +168,29 @@ class Evaluator:
 
 def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_EPISODE_STEPS,
                        progress: Callable[[str], None] | None = None,
-                       cases: int = len(sc.CASES)) -> dict[str, np.ndarray]:
+                       cases: int = len(sc.CASES)) -> dict[str, Any]:
     """(c) the nominal episodes in highway-env, greedy on its observations.
 
     The Q-network is evaluated in numpy (`train.networks.numpy_q_values`), on the host beside
     the simulator.
+
+    The runs share highway-env's steps. From a nominal start highway-env is deterministic (it
+    draws no random number once the vehicles are placed), so runs whose greedy actions agree up
+    to a step have seen the same observations up to it. Per case and scenario the runs walk the
+    tree of action prefixes together, depth first: at a node each distinct policy (runs with
+    equal parameters share one Q-network evaluation) picks its greedy action on the node's
+    observation, the runs are split by action, and each child is one highway-env step, from a
+    `copy.deepcopy` of the env where the node has more than one child (a copy costs ~1 ms, a
+    step ~20 ms). Every run gets what a run of its own would: the same observations, actions,
+    rewards (summed in step order) and flags, bit for bit (tests/test_reference_episodes.py).
 
     Args:
         params: `QNetwork` parameters, leaves (R, ...).
         sharing: (R,) each run's scenario.
         cases: evaluate the first `cases` of `CASES` only.
 
-    Returns {"return", "length", "crashed", "merged": (R, C), "actions": (R, C, max_steps)}.
+    Returns {"return", "length", "crashed", "merged": (R, C), "actions": (R, C, max_steps)}
+    and "simulated_steps": the number of highway-env steps taken (at most `length.sum()`).
     """
     from jaxmerge.reference import IntentMergeEnv
 
@@ -185,29 +198,76 @@ def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_
     num_runs = len(sharing)
     case_list = sc.CASES[:cases]
     shape = (num_runs, len(case_list))
-    out = {"return": np.zeros(shape, np.float64), "length": np.zeros(shape, np.int32),
-           "crashed": np.zeros(shape, bool), "merged": np.zeros(shape, bool),
-           "actions": np.full((*shape, max_steps), -1, np.int32)}
+    out: dict[str, Any] = {
+        "return": np.zeros(shape, np.float64), "length": np.zeros(shape, np.int32),
+        "crashed": np.zeros(shape, bool), "merged": np.zeros(shape, bool),
+        "actions": np.full((*shape, max_steps), -1, np.int32)}
+    policies, policy_of_run = _distinct_policies(params, num_runs)
     env = IntentMergeEnv()
+    simulated = 0
+    for c, (intent, trigger) in enumerate(case_list):
+        for scenario_sharing in (True, False):
+            runs = [r for r in range(num_runs) if bool(sharing[r]) == scenario_sharing]
+            if not runs:
+                continue
+            obs, _ = env.reset(options={
+                "scenario": sc.Scenario.nominal(intent, trigger, scenario_sharing)})
+            # A node: (env after the prefix, its observation, the runs on it, the prefix's
+            # actions, return and crash flag); the env is the node's own (nothing else steps it).
+            stack = [(env, obs, runs, (), 0.0, False)] if max_steps > 0 else []
+            while stack:
+                node_env, node_obs, node_runs, prefix, ret, crashed = stack.pop()
+                greedy: dict[int, int] = {}
+                children: dict[int, list[int]] = {}
+                for r in node_runs:
+                    p = policy_of_run[r]
+                    if p not in greedy:
+                        greedy[p] = int(np.argmax(numpy_q_values(policies[p], node_obs)))
+                    children.setdefault(greedy[p], []).append(r)
+                groups = list(children.items())
+                # Copies first: the last child steps the node's env itself.
+                envs = [copy.deepcopy(node_env) for _ in groups[1:]] + [node_env]
+                for (action, group), child_env in zip(groups, envs, strict=True):
+                    obs, reward, terminated, truncated, info = child_env.step(action)
+                    simulated += 1
+                    child = (prefix + (action,), ret + reward, crashed or bool(info["crashed"]))
+                    done = terminated or truncated
+                    if done or len(child[0]) == max_steps:
+                        actions, child_ret, child_crashed = child
+                        for r in group:
+                            out["return"][r, c] = child_ret
+                            out["length"][r, c] = len(actions)
+                            out["actions"][r, c, :len(actions)] = actions
+                            out["crashed"][r, c] = child_crashed
+                            out["merged"][r, c] = done and bool(info["merged"])
+                    else:
+                        stack.append((child_env, obs, group, *child))
+        if progress is not None:
+            progress(f"reference sim: case {c + 1}/{len(case_list)} done ({simulated} "
+                     f"highway-env steps for {int(out['length'][:, :c + 1].sum())} run steps)")
+    env.close()
+    out["simulated_steps"] = simulated
+    return out
+
+
+def _distinct_policies(params, num_runs: int) -> tuple[list[Any], list[int]]:
+    """(the distinct runs' parameters (host arrays), each run's index into them): runs whose
+    parameters are equal bit for bit (same shapes, dtypes and bytes) share one entry."""
+    index: dict[bytes, int] = {}
+    policies: list[Any] = []
+    policy_of_run = []
     for r in range(num_runs):
         run_params = jax.tree.map(lambda x, r=r: np.asarray(x[r]), params)
-        for c, (intent, trigger) in enumerate(case_list):
-            scenario = sc.Scenario.nominal(intent, trigger, bool(sharing[r]))
-            obs, _ = env.reset(options={"scenario": scenario})
-            for t in range(max_steps):
-                action = int(np.argmax(numpy_q_values(run_params, obs)))
-                obs, reward, terminated, truncated, info = env.step(action)
-                out["return"][r, c] += reward
-                out["length"][r, c] += 1
-                out["actions"][r, c, t] = action
-                out["crashed"][r, c] |= bool(info["crashed"])
-                if terminated or truncated:
-                    out["merged"][r, c] = bool(info["merged"])
-                    break
-        if progress is not None:
-            progress(f"reference sim: run {r + 1}/{num_runs} done")
-    env.close()
-    return out
+        digest = hashlib.blake2b(digest_size=32)
+        for path, leaf in jax.tree_util.tree_flatten_with_path(run_params)[0]:
+            digest.update(f"{jax.tree_util.keystr(path)}{leaf.dtype}{leaf.shape}".encode())
+            digest.update(np.ascontiguousarray(leaf).tobytes())
+        key = digest.digest()
+        if key not in index:
+            index[key] = len(policies)
+            policies.append(run_params)
+        policy_of_run.append(index[key])
+    return policies, policy_of_run
 
 
 # ------------------------------------------------------------------------------ summaries
