@@ -60,7 +60,8 @@ from benchmarks.env_throughput import RESULTS, machine, write_section
 from jaxmerge import scenario as sc
 from jaxmerge.reference import IntentMergeEnv
 from train.agents.dqn.config import DQNConfig, paper
-from train.agents.dqn.train import Hyper, Trainer, stack_trees
+from train.agents.dqn.train import Hyper, Trainer
+from train.batched import stack_trees
 from train.evaluation import CASE_LABELS
 from train.networks import numpy_q_values
 from train.sharding import make_mesh

@@ -293,7 +293,7 @@ def test_bin_metrics_averages_per_episode_and_skips_empty_bins():
     metrics["crashes"][0] = [0, 0, 1, 0, 0, 1]
     metrics["updates"][0] = [0, 0, 0, 1, 2, 3]
     metrics["loss"][0] = [0, 0, 0, 0.5, 0.25, 0.75]
-    rows = bin_metrics(metrics, n_envs=4, points=3)[0]
+    rows = bin_metrics(metrics, env_steps_per_iteration=4, points=3)[0]
     assert [r["env_steps"] for r in rows] == [8, 16, 24]
     assert math.isnan(rows[0]["mean_return"]) and math.isnan(rows[0]["loss"])
     assert rows[1]["mean_return"] == pytest.approx(4.5 / 3)

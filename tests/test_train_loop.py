@@ -11,7 +11,8 @@ import pytest
 from test_train_toy_env import LENGTH, MAX_STEPS, TRAP, ChainEnv
 
 from train.agents.dqn.config import DQNConfig
-from train.agents.dqn.train import Hyper, Trainer, learning_rate_at, make_train, stack_trees
+from train.agents.dqn.train import Hyper, Trainer, learning_rate_at, make_train
+from train.batched import stack_trees
 from train.evaluation import greedy_episode
 
 CONFIG = DQNConfig(hidden_sizes=(64, 64), learning_rate=1e-3, buffer_size=2000,

@@ -21,7 +21,8 @@ SCRIPT = textwrap.dedent("""
     from test_train_toy_env import ChainEnv
     from train.agents.dqn.config import DQNConfig
     from train.sharding import make_mesh
-    from train.agents.dqn.train import Trainer, stack_trees
+    from train.agents.dqn.train import Trainer
+    from train.batched import stack_trees
 
     assert len(jax.devices()) == 4, jax.devices()
     env = ChainEnv()

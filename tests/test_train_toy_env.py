@@ -27,6 +27,7 @@ STEP_COST = 0.05
 class ChainParams:
     sharing: jax.Array  # () bool, unused by the dynamics (mirrors IntentMerge's params)
     goal_reward: jax.Array  # () float32
+    jitter: jax.Array  # () bool, unused (mirrors IntentMerge's params: `reset_case` reads it)
 
 
 @flax.struct.dataclass
@@ -42,7 +43,8 @@ class ChainEnv:
 
     @property
     def default_params(self) -> ChainParams:
-        return ChainParams(sharing=jnp.bool_(True), goal_reward=jnp.float32(1.0))
+        return ChainParams(sharing=jnp.bool_(True), goal_reward=jnp.float32(1.0),
+                           jitter=jnp.bool_(True))
 
     def observe(self, state: ChainState) -> jax.Array:
         """(29,) float32: one-hot position, then time / MAX_STEPS."""
@@ -54,6 +56,14 @@ class ChainEnv:
     def reset(self, key, params):
         position = jax.random.randint(key, (), 0, 2, jnp.int32)
         state = ChainState(position=position, time=jnp.zeros((), jnp.int32),
+                           episode_return=jnp.zeros((), jnp.float32))
+        return self.observe(state), state
+
+    def reset_case(self, key, case_index, params):
+        """IntentMerge's evaluation reset: "case" i starts in cell i mod 2."""
+        del key, params
+        state = ChainState(position=jnp.asarray(case_index, jnp.int32) % 2,
+                           time=jnp.zeros((), jnp.int32),
                            episode_return=jnp.zeros((), jnp.float32))
         return self.observe(state), state
 

@@ -1,10 +1,12 @@
 """Checkpoints of trained Q-networks: one msgpack file, with the config that made them.
 
-The file holds a format tag, the `DQNConfig` (as a dict), the env's observation and action
-sizes, the runs' metadata (seed, sharing, ...) and the online parameters of every run stacked
-along a leading run axis. `load_checkpoint` rebuilds the parameter tree from the stored config,
-checks every array's shape against it (and, when given, the expected config and env sizes) and
-raises `CheckpointError` naming what does not match.
+The file holds a format tag, the learner's config (a `DQNConfig` or `PQNConfig` as a dict,
+with its "algorithm"), the env's observation and action sizes, the runs' metadata (seed,
+sharing, ...) and each run's policy parameters, stacked along a leading run axis.
+`load_checkpoint` rebuilds the parameter tree from the stored config, checks every array's
+shape against it (and, when given, the expected config and env sizes) and raises
+`CheckpointError` naming what does not match (another learner's checkpoint included). Files of
+the first format (`FORMAT_V1`, DQN only) still load.
 """
 
 from __future__ import annotations
@@ -19,10 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train.agents.dqn.config import DQNConfig
+from train.agents import AgentConfig, config_from_dict
 from train.networks import init_params, make_q_network
 
-FORMAT = "jaxmerge-dqn-checkpoint-v1"
+FORMAT = "jaxmerge-q-checkpoint-v2"
+FORMAT_V1 = "jaxmerge-dqn-checkpoint-v1"  # DQN checkpoints written before PQN: still read
 
 
 class CheckpointError(ValueError):
@@ -39,7 +42,7 @@ class Checkpoint:
         extra: any other JSON-ready metadata saved with it.
     """
 
-    config: DQNConfig
+    config: AgentConfig
     obs_dim: int
     num_actions: int
     runs: tuple[dict[str, Any], ...]
@@ -51,12 +54,12 @@ class Checkpoint:
         return jax.tree.map(lambda x: x[index], self.params)
 
 
-def _template(config: DQNConfig, obs_dim: int, num_actions: int):
-    network = make_q_network(num_actions, config.hidden_sizes)
+def _template(config: AgentConfig, obs_dim: int, num_actions: int):
+    network = make_q_network(num_actions, config.hidden_sizes, config.layer_norm)
     return jax.eval_shape(lambda: init_params(network, jax.random.key(0), obs_dim))
 
 
-def save_checkpoint(path: str | os.PathLike, config: DQNConfig, params, runs, obs_dim: int,
+def save_checkpoint(path: str | os.PathLike, config: AgentConfig, params, runs, obs_dim: int,
                     num_actions: int, extra: dict[str, Any] | None = None) -> Path:
     """Write `params` (leaves (num_runs, ...)) of `runs` trained with `config` to `path`."""
     params = jax.device_get(params)
@@ -87,7 +90,7 @@ def _flat_shapes(tree) -> dict[str, tuple[int, ...]]:
     return {jax.tree_util.keystr(path): tuple(np.shape(x)) for path, x in flat}
 
 
-def load_checkpoint(path: str | os.PathLike, config: DQNConfig | None = None,
+def load_checkpoint(path: str | os.PathLike, config: AgentConfig | None = None,
                     obs_dim: int | None = None, num_actions: int | None = None) -> Checkpoint:
     """Read a checkpoint, checking it against the stored (and the expected) config and sizes.
 
@@ -107,12 +110,15 @@ def load_checkpoint(path: str | os.PathLike, config: DQNConfig | None = None,
         raise
     except Exception as error:  # msgpack raises several unrelated types
         raise CheckpointError(f"{path} is not a msgpack checkpoint: {error}") from error
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+    if not isinstance(payload, dict) or payload.get("format") not in (FORMAT, FORMAT_V1):
         raise CheckpointError(f"{path} is not a {FORMAT} file")
     try:
-        stored = DQNConfig.from_dict(payload["config"])
+        stored = config_from_dict(payload["config"])
     except (TypeError, ValueError) as error:
         raise CheckpointError(f"{path}: its config is invalid: {error}") from error
+    if config is not None and stored.algorithm != config.algorithm:
+        raise CheckpointError(f"{path} holds {stored.algorithm.upper()} policies, expected "
+                              f"{config.algorithm.upper()} ones")
     if config is not None and stored.diff(config):
         lines = ", ".join(f"{name}: checkpoint {a!r} vs expected {b!r}"
                           for name, (a, b) in stored.diff(config).items())

@@ -1,15 +1,14 @@
-"""`python -m train.dqn`: train DQN policies on the intent-merge scenario, evaluate, save.
+"""`python -m train.dqn`: train Q-learning receivers on the intent-merge scenario, evaluate, save.
 
-    python -m train.dqn --n-envs 4096                 # fast preset, both scenarios
-    python -m train.dqn --preset paper --seeds 5      # the paper's hyperparameters, one env
+    python -m train.dqn --n-envs 4096                 # PQN, both scenarios, seed 0
+    python -m train.dqn --seeds 20 --n-envs 4096      # 20 seeds x 2 scenarios in one program
+    python -m train.dqn --preset fast --n-envs 16     # the SB3-shaped DQN
+    python -m train.dqn --preset paper --seeds 5      # the paper's SB3 DQN, exactly
     python -m train.dqn --help
 
-Every run (a seed in a scenario) is trained by the same jitted, vmapped scan
-(`train.agents.dqn.train`); with several devices, runs and envs are sharded over them
+Every run (a seed in a scenario) is trained by the same jitted, vmapped scan (the learner's
+`train.agents.<algorithm>.train`); with several devices, runs and envs are sharded over them
 (`train.sharding`). See `train.experiment` for the files written to `--out`.
-
-The library entry points are re-exported here: `make_train(config, env) -> train(key)`,
-`make_trainer`, `DQNConfig` and the presets.
 """
 
 from __future__ import annotations
@@ -19,13 +18,13 @@ import sys
 import time
 from pathlib import Path
 
-from train.agents.dqn import config as presets
-from train.agents.dqn.config import DQNConfig
-from train.agents.dqn.train import make_train, make_trainer
+from train import agents, compile_cache
+from train.agents.dqn import config as dqn_presets
+from train.agents.pqn import config as pqn_presets
 from train.evaluation import EvalConfig
 from train.experiment import ExperimentConfig, run_experiment
 
-__all__ = ["DQNConfig", "make_train", "make_trainer", "build_parser", "main"]
+__all__ = ["build_parser", "main", "parse_seeds", "check_writable"]
 
 SHARING_CHOICES = {"on": (True,), "off": (False,), "both": (True, False)}
 
@@ -60,53 +59,88 @@ def _positive(text: str) -> int:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m train.dqn",
-        description="Train DQN receivers (AV 1) on the intent-aware merge scenario in JAX, "
-                    "evaluate them on the 10 intent cases (JAX env and highway-env), and write "
-                    "config.json, metrics.csv, eval.json, checkpoint.msgpack, "
-                    "learning_curves.png and run.json to --out.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--preset", choices=presets.PRESETS, default=None,
-                        help="hyperparameters: 'paper' (the paper's SB3 DQN, one env) or "
-                             "'fast' (parallel envs, 4 updates per iteration, 3.3x fewer "
-                             "updates; see train/README.md); default: fast when --n-envs > 1, "
-                             "else paper")
+def check_writable(out: Path) -> None:
+    """Create `out` and check that a file can be written in it; a one-line `OSError` if not."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as error:
+        raise OSError(f"cannot write to --out {out}: {error.strerror or error}") from None
+
+
+def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str) -> None:
+    """The arguments `train.dqn` and `train.reproduce` share."""
+    parser.add_argument("--preset", choices=agents.PRESETS, default="pqn",
+                        help="the learner: 'pqn' (PQN: Q(lambda) over short rollouts of many "
+                             "envs, no replay, no target network; the default), 'fast' (the "
+                             "SB3-shaped DQN with parallel envs, 3.3x fewer updates than the "
+                             "paper) or 'paper' (the paper's SB3 DQN exactly, one env); see "
+                             "train/README.md")
     parser.add_argument("--n-envs", type=_positive, default=None,
-                        help="parallel envs per run (default: the preset's: paper 1, fast "
-                             f"{presets.FAST_N_ENVS}); above {presets.FAST_N_ENVS} the fast "
-                             "preset keeps its env steps and updates over fewer iterations "
-                             f"(at least {presets.FAST_MIN_ITERATIONS})")
-    parser.add_argument("--seeds", type=parse_seeds, default=(0,),
+                        help="parallel envs per run (default: the preset's: pqn "
+                             f"{pqn_presets.PQN_N_ENVS}, fast {dqn_presets.FAST_N_ENVS}, "
+                             "paper 1)")
+    parser.add_argument("--seeds", type=parse_seeds, default=parse_seeds(seeds_default),
                         help="a count (5: seeds 0-4), a list (0,3,7) or a range (10-14)")
-    parser.add_argument("--sharing", choices=sorted(SHARING_CHOICES), default="both",
-                        help="train with intent sharing on, off, or both scenarios")
     parser.add_argument("--total-steps", type=_positive, default=None,
-                        help="env steps per run (SB3's total_timesteps); default: the preset's")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="output folder (default: runs/dqn-<preset>-<time>)")
-    parser.add_argument("--eval-starts", type=int, default=EvalConfig.num_starts,
+                        help="env steps per run; default: the preset's")
+    parser.add_argument("--eval-starts", type=_non_negative, default=EvalConfig.num_starts,
                         help="jittered starts per case and run in the evaluation (0: none)")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the evaluation in the highway-env reference simulator")
+    parser.add_argument("--compile-cache", type=Path, default=compile_cache.default_directory(),
+                        help="JAX's persistent compilation cache (a repeated command compiles "
+                             f"in seconds); ${compile_cache.ENVIRONMENT_VARIABLE} sets the "
+                             "default")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="compile everything afresh, leaving the cache alone")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m train.dqn",
+        description="Train Q-learning receivers (AV 1) on the intent-aware merge scenario in "
+                    "JAX, evaluate them on the 10 intent cases (JAX env and highway-env), and "
+                    "write config.json, metrics.csv, eval.json, checkpoint.msgpack, "
+                    "learning_curves.png and run.json to --out.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_common_arguments(parser, seeds_default="1")
+    parser.add_argument("--sharing", choices=sorted(SHARING_CHOICES), default="both",
+                        help="train with intent sharing on, off, or both scenarios")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default: runs/<preset>-<time>)")
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     parser.add_argument("--progress-reports", type=_positive, default=20,
                         help="about how many progress lines (chunks of the scan) to print")
     return parser
 
 
-def config_from_args(args: argparse.Namespace) -> DQNConfig:
-    name = args.preset or ("fast" if (args.n_envs or 1) > 1 else "paper")
-    config = presets.preset(name, args.n_envs)
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def config_from_args(args: argparse.Namespace) -> agents.AgentConfig:
+    config = agents.preset(args.preset, args.n_envs)
     if args.total_steps is not None:
-        config = config.replace(total_steps=args.total_steps, preset=config.preset)
+        config = agents.with_total_steps(config, args.total_steps)
     return config
+
+
+def setup_compile_cache(args: argparse.Namespace, log=print) -> None:
+    """Turn JAX's persistent compilation cache on (or leave it off) as the arguments say."""
+    directory = None if args.no_compile_cache else args.compile_cache
+    used = compile_cache.enable(directory)
+    log(f"compilation cache: {used}" if used else "compilation cache: off")
 
 
 def experiment_from_args(args: argparse.Namespace) -> ExperimentConfig:
     config = config_from_args(args)
-    out = args.out or Path("runs") / f"dqn-{config.preset}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = args.out or Path("runs") / f"{config.preset}-{time.strftime('%Y%m%d-%H%M%S')}"
     evaluation = None if args.no_eval else EvalConfig(num_starts=args.eval_starts,
                                                       reference=not args.no_reference)
     return ExperimentConfig(dqn=config, seeds=args.seeds, sharing=SHARING_CHOICES[args.sharing],
@@ -118,9 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         experiment = experiment_from_args(args)
-    except ValueError as error:
+        check_writable(experiment.out)
+    except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    setup_compile_cache(args, log=lambda line: print(line, flush=True))
     result = run_experiment(experiment, log=lambda line: print(line, flush=True))
     return 0 if result.status == "complete" else 130
 

@@ -7,7 +7,7 @@ everything finished so far is written (config, metrics, checkpoint, curves; the 
 those parameters too unless Ctrl-C is pressed again).
 
 Files written to `out`:
-    config.json        the DQN config, the runs, the evaluation settings, devices, versions
+    config.json        the learner's config, the runs, the evaluation settings, devices, versions
     metrics.csv        learning curves: per run and bin of iterations (see `CSV_COLUMNS`)
     checkpoint.msgpack the online parameters of every run (`train.checkpoint`)
     learning_curves.png
@@ -34,8 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train.agents.dqn.config import DQNConfig
-from train.agents.dqn.train import METRIC_NAMES, BatchedTrainer, Hyper, Trainer, stack_trees
+from train.agents import AgentConfig, hyper_of, make_trainer
+from train.batched import BatchedTrainer, stack_trees
 from train.checkpoint import save_checkpoint
 from train.evaluation import CASE_LABELS, EvalConfig, Evaluator, evaluate
 from train.plots import learning_curves
@@ -43,13 +43,14 @@ from train.sharding import describe, make_mesh
 
 CSV_COLUMNS = ("run", "seed", "sharing", "iteration", "env_steps", "episodes", "mean_return",
                "crash_rate", "merge_rate", "mean_length", "loss", "q_mean", "epsilon",
-               "updates")
+               "updates", "select_score")
 
 
 @dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
     """Attributes:
-        dqn: the DQN's hyperparameters (shared by every run).
+        dqn: the learner's hyperparameters, shared by every run (a `DQNConfig` or a
+            `PQNConfig`; the name is the first learner's).
         seeds: training seeds; each run's key is `jax.random.key(seed)`, the same for both
             scenarios (as SB3's `seed=`), split inside the run into independent streams.
         sharing: the scenarios, True = with intent sharing.
@@ -60,7 +61,7 @@ class ExperimentConfig:
         parallel_compile: compile the evaluation in a thread beside the training loop.
     """
 
-    dqn: DQNConfig
+    dqn: AgentConfig
     seeds: tuple[int, ...] = (0,)
     sharing: tuple[bool, ...] = (True, False)
     out: Path = Path("runs/dqn")
@@ -107,11 +108,14 @@ def chunk_length(num_iterations: int, reports: int) -> int:
     return target
 
 
-def bin_metrics(metrics: dict[str, np.ndarray], n_envs: int, points: int) -> list[dict]:
+def bin_metrics(metrics: dict[str, np.ndarray], env_steps_per_iteration: int,
+                points: int) -> list[dict]:
     """Per run, bins of iterations -> learning-curve rows (`CSV_COLUMNS` less run/seed/sharing).
 
     Args:
-        metrics: {name: (R, T)} per-iteration sums over envs (the agent's `METRIC_NAMES`).
+        metrics: {name: (R, T)} per-iteration sums over envs (the learner's `METRIC_NAMES`;
+            "select_score", the PQN's selection score where one was taken, is optional).
+        env_steps_per_iteration: transitions of one run per iteration (n_envs x steps).
     """
     num_runs, total = metrics["episodes"].shape
     width = max(1, math.ceil(total / max(points, 1)))
@@ -130,7 +134,7 @@ def bin_metrics(metrics: dict[str, np.ndarray], n_envs: int, points: int) -> lis
 
             rows[r].append({
                 "iteration": end,
-                "env_steps": end * n_envs,
+                "env_steps": end * env_steps_per_iteration,
                 "episodes": int(episodes),
                 "mean_return": per_episode("return_sum"),
                 "crash_rate": per_episode("crashes"),
@@ -141,8 +145,17 @@ def bin_metrics(metrics: dict[str, np.ndarray], n_envs: int, points: int) -> lis
                 else math.nan,
                 "epsilon": float(metrics["epsilon"][r, sl].mean()),
                 "updates": int(updates[r, end - 1]),
+                "select_score": _last_score(metrics.get("select_score"), r, sl),
             })
     return rows
+
+
+def _last_score(scores: np.ndarray | None, run: int, sl: slice) -> float:
+    """The last selection score taken in these iterations (NaN where none was)."""
+    if scores is None:
+        return math.nan
+    taken = scores[run, sl][~np.isnan(scores[run, sl])]
+    return float(taken[-1]) if taken.size else math.nan
 
 
 def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]]) -> Path:
@@ -184,7 +197,7 @@ def _recent(metrics: dict[str, np.ndarray], mask: np.ndarray) -> tuple[float, fl
 
 @dataclasses.dataclass
 class _Programs:
-    trainer: Trainer
+    trainer: Any  # the learner's Trainer
     batched: BatchedTrainer
     chunks: dict[int, Callable]  # chunk length -> compiled chunk
 
@@ -199,23 +212,24 @@ def _env_id(env) -> str:
     return f"{type(env).__module__}.{type(env).__qualname__}"
 
 
-def _programs(config: DQNConfig, env, mesh, num_runs: int) -> _Programs:
+def _programs(config: AgentConfig, env, mesh, num_runs: int) -> _Programs:
     key = (config.static_key(), _env_id(env), num_runs,
            None if mesh is None else (mesh.shape_tuple, tuple(d.id for d in mesh.devices.flat)))
     if key not in _PROGRAMS:
-        trainer = Trainer(config, env, mesh=mesh)
+        trainer = make_trainer(config, env, mesh=mesh)
         _PROGRAMS[key] = _Programs(trainer, trainer.batched(), {})
     return _PROGRAMS[key]
 
 
-def _evaluator(env, trainer: Trainer, config: EvalConfig, keys, env_params,
+def _evaluator(env, trainer, config: EvalConfig, keys, env_params,
                parallel: bool) -> tuple[Evaluator, Future]:
     """An `Evaluator` for these runs, compiling (in a thread if `parallel`) or compiled."""
-    key = (_env_id(env), trainer.config.hidden_sizes, config, keys.shape[0])
+    key = (_env_id(env), trainer.config.hidden_sizes, trainer.config.layer_norm, config,
+           keys.shape[0])
     if key not in _EVALUATORS:
         evaluator = Evaluator(env, trainer.apply, config)
-        params_shape = jax.eval_shape(lambda k, p: jax.vmap(trainer.init)(k, p).params, keys,
-                                      env_params)
+        params_shape = jax.eval_shape(
+            lambda k, p: jax.vmap(trainer.init)(k, p).result_params, keys, env_params)
         env_params_shape = jax.eval_shape(lambda p: p, env_params)
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile-eval")
         future = pool.submit(evaluator.compile, params_shape, env_params_shape)
@@ -255,10 +269,13 @@ def run_experiment(exp: ExperimentConfig, env=None,
     mesh = make_mesh(num_runs, c.n_envs)
     programs = _programs(c, env, mesh, num_runs)
     trainer, batched = programs.trainer, programs.batched
-    hyper = Hyper.of(c)
+    hyper = hyper_of(c)
+    metric_names = trainer.metric_names
+    steps_per_iteration = c.n_envs * c.env_steps_per_iteration  # transitions of one run
 
     _write_json(out / "config.json", {
         "dqn": c.to_dict(),
+        "algorithm": c.algorithm,
         "runs": runs,
         "evaluation": None if exp.evaluation is None else dataclasses.asdict(exp.evaluation),
         "derived": {"num_iterations": c.num_iterations, "num_updates_per_run": c.num_updates,
@@ -269,9 +286,10 @@ def run_experiment(exp: ExperimentConfig, env=None,
         "command": sys.argv,
     })
     log(f"{num_runs} runs ({len(exp.seeds)} seeds x "
-        f"{'/'.join('sharing' if s else 'no sharing' for s in exp.sharing)}), preset "
-        f"{c.preset}: {c.n_envs} envs per run, {c.total_steps:,} env steps and "
-        f"{c.num_updates:,} updates of batch {c.batch_size} per run, on {describe(mesh)}")
+        f"{'/'.join('sharing' if s else 'no sharing' for s in exp.sharing)}), "
+        f"{c.algorithm.upper()} ({c.preset} preset): {c.n_envs} envs per run, "
+        f"{c.total_steps:,} env steps and {c.num_updates:,} updates of batch {c.batch_size} "
+        f"per run, on {describe(mesh)}")
 
     keys = jnp.stack([jax.random.key(run["seed"]) for run in runs])
     env_params = stack_trees([env.default_params.replace(sharing=jnp.asarray(run["sharing"]))
@@ -280,7 +298,7 @@ def run_experiment(exp: ExperimentConfig, env=None,
     total = c.num_iterations
     length = chunk_length(total, exp.progress_reports)
     chunks = [(t0, min(length, total - t0)) for t0 in range(0, total, length)]
-    collected: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
+    collected: dict[str, list[np.ndarray]] = {name: [] for name in metric_names}
     done_iterations = 0
     status = "complete"
     state = None
@@ -291,14 +309,14 @@ def run_experiment(exp: ExperimentConfig, env=None,
     def record(t0: int, size: int, metrics) -> None:
         nonlocal done_iterations, pending
         metrics = jax.device_get(metrics)  # blocks until the chunk is done; Ctrl-C lands here
-        for name in METRIC_NAMES:
+        for name in metric_names:
             collected[name].append(np.asarray(metrics[name]))
         done_iterations = t0 + size
         pending = None
         elapsed = time.perf_counter() - chunk_start
         line = (f"[{done_iterations:>{len(str(total))}}/{total} it, "
-                f"{done_iterations * c.n_envs:,} env steps/run] "
-                f"{num_runs * c.n_envs * size / elapsed:,.0f} env steps/s")
+                f"{done_iterations * steps_per_iteration:,} env steps/run] "
+                f"{num_runs * steps_per_iteration * size / elapsed:,.0f} env steps/s")
         for sharing in exp.sharing:
             mask = np.array([r["sharing"] == sharing for r in runs])
             ret, crash = _recent({k: v[mask] for k, v in metrics.items()},
@@ -348,9 +366,10 @@ def run_experiment(exp: ExperimentConfig, env=None,
         timing["train_s"] = time.perf_counter() - train_start
 
     finished = done_iterations > 0 and state is not None and not any(
-        getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(state.params))
+        getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(state.result_params))
     if done_iterations:
-        timing["env_steps_per_s"] = num_runs * c.n_envs * done_iterations / timing["train_s"]
+        timing["env_steps_per_s"] = (num_runs * steps_per_iteration * done_iterations
+                                     / timing["train_s"])
         timing["updates_per_s"] = num_runs * float(collected["updates"][-1][0, -1]) / timing[
             "train_s"]
     metrics_all = ({name: np.concatenate(v, axis=1) for name, v in collected.items()}
@@ -358,16 +377,16 @@ def run_experiment(exp: ExperimentConfig, env=None,
     params = None
     evaluation = None
     if metrics_all is not None:
-        rows = bin_metrics(metrics_all, c.n_envs, exp.curve_points)
+        rows = bin_metrics(metrics_all, steps_per_iteration, exp.curve_points)
         write_metrics_csv(out / "metrics.csv", runs, rows)
         learning_curves(out / "learning_curves.png", [
             {"label": f"seed {run['seed']}", "sharing": run["sharing"],
              **{k: np.array([row[k] for row in run_rows]) for k in
                 ("env_steps", "mean_return", "crash_rate", "loss")}}
             for run, run_rows in zip(runs, rows, strict=True)],
-            title=f"DQN ({c.preset} preset), {num_runs} runs")
+            title=f"{c.algorithm.upper()} ({c.preset} preset), {num_runs} runs")
     if finished:
-        params = jax.device_get(state.params)
+        params = jax.device_get(state.result_params)
         save_checkpoint(out / "checkpoint.msgpack", c, params, runs, env.obs_dim,
                         env.num_actions, extra={"iterations_done": done_iterations,
                                                 "status": status})

@@ -1,17 +1,24 @@
-"""`python -m train.reproduce`: the paper's Table 1, both scenarios x 5 seeds, ours beside theirs.
+"""`python -m train.reproduce`: the paper's Table 1, both scenarios x 20 seeds, ours beside theirs.
 
-    python -m train.reproduce                       # fast preset -> train/results/
-    python -m train.reproduce --preset paper        # the paper's hyperparameters (slow)
+    python -m train.reproduce                       # PQN, 20 seeds -> train/results/
+    python -m train.reproduce --seeds 50            # more seeds, the same program
+    python -m train.reproduce --preset fast --seeds 5 --out train/results/fast
+    python -m train.reproduce --preset paper --seeds 5   # the paper's SB3 DQN (slow)
     python -m train.reproduce --out DIR --no-reference
 
-Trains the 10 runs together (`train.experiment`), evaluates them (`train.evaluation`: the
-nominal start as in the paper, jittered starts, and highway-env), then writes to `--out`:
+Trains every run (seeds x the two scenarios) together (`train.experiment`), evaluates them
+(`train.evaluation`: the nominal start as in the paper, jittered starts, and highway-env), then
+writes to `--out`:
 
     table1.md    Table 1's layout: per intent and trigger, cumulative reward (mean +- standard
-                 error over seeds) and crash rate (share of seeds that crash), with and without
-                 intent sharing, ours beside the paper's; then the checks and the timings
+                 error over seeds, and its 95 % bootstrap CI) and crash rate (share of seeds
+                 that crash, and its Wilson CI), with and without intent sharing, ours beside
+                 the paper's; the sharing effect per case and over all cases (with minus
+                 without, P(with > without), crash shares, each with its CI; `train.stats`);
+                 then the paper's claims as these figures show them, and the timings
     table1.csv   the same figures, one row per case
-    table1.png   ours and the paper's rewards per case
+    table1.png   ours (95 % CI error bars) and the paper's (+- its standard error) rewards
+    summary.json the checks, timings, rows and the all-cases row
     training/    the experiment's own files (config.json, metrics.csv, eval.json, ...)
 """
 
@@ -27,9 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from train.agents.dqn import config as presets
-from train.agents.dqn.config import DQNConfig
-from train.evaluation import CASE_LABELS, EvalConfig
+from train import stats
+from train.agents import config_from_dict
+from train.dqn import add_common_arguments, check_writable, config_from_args, setup_compile_cache
+from train.evaluation import CASE_LABELS, EvalConfig, mean_se
 from train.experiment import ExperimentConfig, run_experiment
 from train.plots import table1_comparison
 
@@ -52,24 +60,19 @@ PAPER_TABLE1: dict[str, tuple[float, float, float, float, float, float]] = {
 INTENT_TEX = {"IDLE": "IDLE", "LANE_LEFT": "LANE_LEFT", "FASTER": "FASTER", "SLOWER": "SLOWER"}
 
 
+DEFAULT_SEEDS = "20"  # seeds per scenario
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m train.reproduce",
-        description="Reproduce the paper's Table 1: train both scenarios x 5 seeds, evaluate "
-                    "on the 10 intent cases, write table1.md / .csv / .png beside the paper's "
-                    "numbers.",
+        description="Reproduce the paper's Table 1: train both scenarios x 20 seeds (PQN by "
+                    "default) in one program, evaluate on the 10 intent cases, write "
+                    "table1.md / .csv / .png and summary.json (confidence intervals over "
+                    "seeds, the sharing effect per case) beside the paper's numbers.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_common_arguments(parser, seeds_default=DEFAULT_SEEDS)
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
-    parser.add_argument("--preset", choices=presets.PRESETS, default="fast",
-                        help="'fast' (default) or 'paper' (the paper's hyperparameters, one env "
-                             "per run: slow)")
-    parser.add_argument("--n-envs", type=int, default=None,
-                        help="envs per run (default: the preset's)")
-    parser.add_argument("--seeds", type=int, default=5, help="seeds per scenario (0..N-1)")
-    parser.add_argument("--eval-starts", type=int, default=EvalConfig.num_starts,
-                        help="jittered starts per case and run")
-    parser.add_argument("--no-reference", action="store_true",
-                        help="skip the highway-env evaluation")
     parser.add_argument("--from-run", type=Path, default=None,
                         help="no training: build the tables from a finished experiment folder "
                              "(its eval.json, config.json and run.json), e.g. a "
@@ -77,25 +80,93 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def table_rows(evaluation: dict[str, Any]) -> list[dict[str, Any]]:
-    """One row per case: ours (nominal start) and the paper's, with and without sharing."""
+def per_seed_nominal(evaluation: dict[str, Any]) -> dict[str, dict[str, np.ndarray]]:
+    """The nominal start's per-seed figures, per scenario.
+
+    Args:
+        evaluation: `train.evaluation.evaluate`'s dict; reads "nominal" ({"return",
+            "crashed"}: (R, 10), arrays or lists) and "runs" (R dicts with "sharing", "seed").
+
+    Returns:
+        {"sharing": {...}, "no_sharing": {...}}, each {"return": (n, 10) float64,
+        "crashed": (n, 10) bool, "seed": (n,) int}, one row per run of that scenario.
+    """
+    sharing = np.array([bool(run["sharing"]) for run in evaluation["runs"]])
+    returns = np.asarray(evaluation["nominal"]["return"], np.float64)
+    crashed = np.asarray(evaluation["nominal"]["crashed"], bool)
+    seeds = np.array([int(run.get("seed", r)) for r, run in enumerate(evaluation["runs"])])
+    if returns.shape != crashed.shape or returns.shape[0] != len(sharing):
+        raise ValueError(f"nominal return {returns.shape} / crashed {crashed.shape} do not "
+                         f"match the {len(sharing)} runs")
+    return {name: {"return": returns[mask], "crashed": crashed[mask], "seed": seeds[mask]}
+            for name, mask in (("sharing", sharing), ("no_sharing", ~sharing))}
+
+
+def _scenario_stats(returns: np.ndarray, crashed: np.ndarray, prefix: str,
+                    n_resamples: int, seed: int) -> dict[str, Any]:
+    """Reward CI (bootstrap over seeds) and crash-share CI (Wilson) of one scenario's (n,)
+    per-seed figures."""
+    reward = stats.mean_ci(returns, n_resamples=n_resamples, seed=seed)
+    crash = stats.proportion_ci(int(crashed.sum()), crashed.size)
+    return {f"{prefix}_reward_ci_low": reward.low, f"{prefix}_reward_ci_high": reward.high,
+            f"{prefix}_reward_ci_method": reward.method,
+            f"{prefix}_crash_pct_ci_low": 100 * crash.low,
+            f"{prefix}_crash_pct_ci_high": 100 * crash.high, f"{prefix}_seeds": crashed.size}
+
+
+def _effect_stats(on: np.ndarray, off: np.ndarray, on_crashed: np.ndarray,
+                  off_crashed: np.ndarray, n_resamples: int, seed: int) -> dict[str, Any]:
+    """With minus without sharing over seeds: the reward difference, P(with > without) and
+    the crash-share difference (in % points), each with its 95 % bootstrap CI."""
+    kw = {"n_resamples": n_resamples, "seed": seed}
+    return {
+        **stats.difference_ci(on, off, **kw).as_dict("effect_reward_diff"),
+        **stats.probability_of_improvement(on, off, **kw).as_dict("effect_p_better"),
+        **stats.difference_ci(on_crashed.astype(np.float64), off_crashed.astype(np.float64),
+                              **kw).as_dict("effect_crash_pct_diff", scale=100.0),
+    }
+
+
+def table_rows(evaluation: dict[str, Any], n_resamples: int = stats.N_RESAMPLES,
+               seed: int = stats.SEED) -> list[dict[str, Any]]:
+    """One row per case: ours (nominal start) and the paper's, with and without sharing, and
+    the sharing effect.
+
+    Means and standard errors come from `evaluation["summary"]`; the confidence intervals
+    (`train.stats`) from the per-seed figures of `evaluation["nominal"]` (`per_seed_nominal`),
+    so they are over the same seeds. Per scenario: `*_reward_ci_low/high` (BCa bootstrap of
+    the mean), `*_crash_pct_ci_low/high` (Wilson, the share of seeds that crash); the effect,
+    with minus without: `effect_reward_diff`, `effect_p_better` (P(with > without)),
+    `effect_crash_pct_diff`, each with `_ci_low/high`.
+    """
     summary = evaluation["summary"]
+    per_seed = per_seed_nominal(evaluation)
     rows = []
     for c, label in enumerate(CASE_LABELS):
         ours_on, ours_off = summary["sharing"][c], summary["no_sharing"][c]
         paper = PAPER_TABLE1[label]
-        row = {
-            "intent": ours_on["intent"], "trigger": ours_on["trigger"],
-            "sharing_reward_mean": ours_on["nominal_return_mean"],
-            "sharing_reward_se": ours_on["nominal_return_se"],
-            "sharing_crash_pct": 100 * ours_on["nominal_crash_rate"],
-            "no_sharing_reward_mean": ours_off["nominal_return_mean"],
-            "no_sharing_reward_se": ours_off["nominal_return_se"],
-            "no_sharing_crash_pct": 100 * ours_off["nominal_crash_rate"],
+        row: dict[str, Any] = {"intent": ours_on["intent"], "trigger": ours_on["trigger"]}
+        for name, ours in (("sharing", ours_on), ("no_sharing", ours_off)):
+            returns = per_seed[name]["return"][:, c]
+            if not np.isclose(returns.mean(), ours["nominal_return_mean"], rtol=1e-6,
+                              atol=1e-6):
+                raise ValueError(f"{label}, {name}: evaluation['nominal'] (mean "
+                                 f"{returns.mean():.6f}) is not what evaluation['summary'] "
+                                 f"summarises ({ours['nominal_return_mean']:.6f})")
+            row.update({f"{name}_reward_mean": ours["nominal_return_mean"],
+                        f"{name}_reward_se": ours["nominal_return_se"],
+                        f"{name}_crash_pct": 100 * ours["nominal_crash_rate"]})
+            row.update(_scenario_stats(returns, per_seed[name]["crashed"][:, c], name,
+                                       n_resamples, seed))
+        row.update({
             "paper_sharing_reward_mean": paper[0], "paper_sharing_reward_se": paper[1],
             "paper_sharing_crash_pct": paper[2], "paper_no_sharing_reward_mean": paper[3],
             "paper_no_sharing_reward_se": paper[4], "paper_no_sharing_crash_pct": paper[5],
-        }
+        })
+        row.update(_effect_stats(per_seed["sharing"]["return"][:, c],
+                                 per_seed["no_sharing"]["return"][:, c],
+                                 per_seed["sharing"]["crashed"][:, c],
+                                 per_seed["no_sharing"]["crashed"][:, c], n_resamples, seed))
         for scenario, ours in (("sharing", ours_on), ("no_sharing", ours_off)):
             for key in ("jittered_return_mean", "jittered_return_se",
                         "jittered_episode_crash_rate", "reference_return_mean",
@@ -106,29 +177,136 @@ def table_rows(evaluation: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def checks(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The paper's two claims, on our nominal-start figures."""
+def aggregate_row(evaluation: dict[str, Any], n_resamples: int = stats.N_RESAMPLES,
+                  seed: int = stats.SEED) -> dict[str, Any]:
+    """All cases at once: each seed's mean over the 10 cases, then mean and CI over seeds.
+
+    The same keys as `table_rows`' ours and effect columns. The crash share here is the share
+    of (seed, case) pairs that crash, i.e. the mean over seeds of each seed's share of
+    crashing cases; its CI is a bootstrap over seeds (`mean_ci`), not a binomial one: the
+    cases of one seed share its policy, so they are not independent trials.
+    """
+    per_seed = per_seed_nominal(evaluation)
+    row: dict[str, Any] = {"case": "all cases"}
+    seed_means = {name: per_seed[name]["return"].mean(axis=1) for name in per_seed}
+    seed_crashes = {name: per_seed[name]["crashed"].mean(axis=1) for name in per_seed}
+    for name in ("sharing", "no_sharing"):
+        mean, se = mean_se(seed_means[name])
+        reward = stats.mean_ci(seed_means[name], n_resamples=n_resamples, seed=seed)
+        crash = stats.mean_ci(seed_crashes[name], n_resamples=n_resamples, seed=seed)
+        row.update({
+            f"{name}_reward_mean": float(mean), f"{name}_reward_se": float(se),
+            f"{name}_reward_ci_low": reward.low, f"{name}_reward_ci_high": reward.high,
+            f"{name}_reward_ci_method": reward.method,
+            f"{name}_crash_pct": 100 * crash.estimate,
+            f"{name}_crash_pct_ci_low": 100 * crash.low,
+            f"{name}_crash_pct_ci_high": 100 * crash.high,
+            f"{name}_seeds": int(seed_means[name].size),
+        })
+    kw = {"n_resamples": n_resamples, "seed": seed}
+    row.update({
+        **stats.difference_ci(seed_means["sharing"], seed_means["no_sharing"],
+                              **kw).as_dict("effect_reward_diff"),
+        **stats.probability_of_improvement(seed_means["sharing"], seed_means["no_sharing"],
+                                           **kw).as_dict("effect_p_better"),
+        **stats.difference_ci(seed_crashes["sharing"], seed_crashes["no_sharing"],
+                              **kw).as_dict("effect_crash_pct_diff", scale=100.0),
+    })
+    return row
+
+
+def checks(rows: list[dict[str, Any]],
+           aggregate: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The paper's two claims, on our nominal-start figures: how many cases meet each (point
+    estimates), and in how many the 95 % CI of the with-minus-without difference lies on
+    either side of 0 (where `rows` carry the CIs of `table_rows`)."""
     crash_free = [r["sharing_crash_pct"] == 0.0 for r in rows]
     better = [r["sharing_reward_mean"] >= r["no_sharing_reward_mean"] for r in rows]
-    return {
+    verdict: dict[str, Any] = {
         "sharing_crash_free_cases": int(sum(crash_free)),
         "sharing_not_worse_cases": int(sum(better)),
         "cases": len(rows),
         "sharing_crash_free_all": all(crash_free),
         "sharing_not_worse_all": all(better),
     }
+    if "effect_reward_diff_ci_low" not in rows[0]:
+        return verdict
+
+    def sides(key: str, reference: float = 0.0) -> list[int]:
+        return [stats.Interval(r[key], r[f"{key}_ci_low"], r[f"{key}_ci_high"], "").side(
+            reference) for r in rows]
+
+    crash, reward, better_p = (sides("effect_crash_pct_diff"), sides("effect_reward_diff"),
+                               sides("effect_p_better", 0.5))
+    free_upper = [r["sharing_crash_pct_ci_high"] for r, free in zip(rows, crash_free,
+                                                                     strict=True) if free]
+    verdict.update({
+        "seeds_per_scenario": sorted({int(r[f"{s}_seeds"]) for r in rows
+                                      for s in ("sharing", "no_sharing")}),
+        "sharing_crash_free_upper_pct_max": max(free_upper) if free_upper else None,
+        "crash_diff_ci_below_0_cases": crash.count(-1),
+        "crash_diff_ci_above_0_cases": crash.count(1),
+        "reward_diff_ci_above_0_cases": reward.count(1),
+        "reward_diff_ci_below_0_cases": reward.count(-1),
+        "p_better_ci_above_half_cases": better_p.count(1),
+        "p_better_ci_below_half_cases": better_p.count(-1),
+    })
+    if aggregate is not None:
+        verdict["aggregate"] = {key: aggregate[key] for key in (
+            "sharing_reward_mean", "no_sharing_reward_mean", "effect_reward_diff",
+            "effect_reward_diff_ci_low", "effect_reward_diff_ci_high", "effect_p_better",
+            "effect_p_better_ci_low", "effect_p_better_ci_high", "sharing_crash_pct",
+            "no_sharing_crash_pct", "effect_crash_pct_diff", "effect_crash_pct_diff_ci_low",
+            "effect_crash_pct_diff_ci_high")}
+    return verdict
+
+
+def _num(value: float, digits: int) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
 def _pm(mean: float, se: float) -> str:
     return f"{mean:.3f} ± {se:.3f}"
 
 
+def _bound(value: float, digits: int) -> str:
+    """A CI bound to `digits` decimals, or to 2 significant digits where that would round a
+    non-zero bound to 0 (its sign decides whether the CI excludes 0)."""
+    text = f"{value:.{digits}f}"
+    if value != 0 and float(text) == 0:
+        text = f"{value:.2g}"
+    return text
+
+
+def _ci(low: float, high: float, digits: int = 2) -> str:
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "n/a"
+    return f"[{_bound(low, digits)}, {_bound(high, digits)}]"
+
+
+def _crash(r: dict[str, Any], scenario: str) -> str:
+    """Crash % and its CI, e.g. "20.0 [3.6, 62.4]"."""
+    text = f"{r[f'{scenario}_crash_pct']:.1f}"
+    if f"{scenario}_crash_pct_ci_low" in r:
+        text += " " + _ci(r[f"{scenario}_crash_pct_ci_low"], r[f"{scenario}_crash_pct_ci_high"],
+                          1)
+    return text
+
+
+def _ci_methods(rows: list[dict[str, Any]]) -> str:
+    methods = [r[f"{s}_reward_ci_method"] for r in rows for s in ("sharing", "no_sharing")]
+    counts = {m: methods.count(m) for m in dict.fromkeys(methods)}
+    return ", ".join(f"{m} {k}" for m, k in counts.items())
+
+
 def markdown_table(rows: list[dict[str, Any]], seeds: int, title: str) -> str:
-    """Table 1's layout; the better of with / without sharing (ours) in bold, as the paper."""
+    """Table 1's layout, with our 95 % CIs; the better of with / without sharing (ours) in
+    bold, as the paper."""
     lines = [f"### {title}", "",
-             "| Intent | Trigger (m) | With sharing: reward (ours) | (paper) | crash % (ours) "
-             "| (paper) | Without sharing: reward (ours) | (paper) | crash % (ours) | (paper) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| Intent | Trigger (m) | With sharing: reward (ours) | 95% CI | (paper) "
+             "| crash % (ours) [95% CI] | (paper) | Without sharing: reward (ours) | 95% CI "
+             "| (paper) | crash % (ours) [95% CI] | (paper) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         on, off = (_pm(r["sharing_reward_mean"], r["sharing_reward_se"]),
                    _pm(r["no_sharing_reward_mean"], r["no_sharing_reward_se"]))
@@ -137,14 +315,117 @@ def markdown_table(rows: list[dict[str, Any]], seeds: int, title: str) -> str:
         elif r["no_sharing_reward_mean"] > r["sharing_reward_mean"]:
             off = f"**{off}**"
         trigger = "N/A" if r["trigger"] is None else f"{r['trigger']:g}"
+        on_ci, off_ci = (_ci(r.get(f"{s}_reward_ci_low", np.nan),
+                             r.get(f"{s}_reward_ci_high", np.nan))
+                         for s in ("sharing", "no_sharing"))
         lines.append(
-            f"| {INTENT_TEX[r['intent']]} | {trigger} | {on} | "
+            f"| {INTENT_TEX[r['intent']]} | {trigger} | {on} | {on_ci} | "
             f"{_pm(r['paper_sharing_reward_mean'], r['paper_sharing_reward_se'])} | "
-            f"{r['sharing_crash_pct']:.1f} | {r['paper_sharing_crash_pct']:.1f} | {off} | "
+            f"{_crash(r, 'sharing')} | {r['paper_sharing_crash_pct']:.1f} | {off} | {off_ci} | "
             f"{_pm(r['paper_no_sharing_reward_mean'], r['paper_no_sharing_reward_se'])} | "
-            f"{r['no_sharing_crash_pct']:.1f} | {r['paper_no_sharing_crash_pct']:.1f} |")
+            f"{_crash(r, 'no_sharing')} | {r['paper_no_sharing_crash_pct']:.1f} |")
     lines += ["", f"Nominal start, one deterministic episode per seed; mean ± standard error "
                   f"over {seeds} seeds; crash % = share of seeds whose policy crashes."]
+    if "sharing_reward_ci_method" in rows[0]:
+        lines[-1] += (
+            f" 95% CI of the mean reward: bootstrap over seeds (`scipy.stats.bootstrap`, "
+            f"{stats.N_RESAMPLES:,} resamples; BCa, percentile where BCa degenerates, [v, v] "
+            f"where every seed scores v; here: {_ci_methods(rows)}); of the crash %: Wilson "
+            f"score (`scipy.stats.binomtest`). The paper's ± is its standard error, over 5 "
+            f"seeds.")
+    return "\n".join(lines)
+
+
+def effect_table(rows: list[dict[str, Any]], aggregate: dict[str, Any] | None = None) -> str:
+    """The sharing effect per case (and over all cases): with minus without, P(with >
+    without) and the crash shares, each with its 95 % CI; a CI that excludes 0 (0.5 for the
+    probability) in bold."""
+    lines = ["### The sharing effect per case", "",
+             "| Case | reward, with − without | 95% CI | P(with > without) | 95% CI "
+             "| crash % with [95% CI] | crash % without [95% CI] "
+             "| crash %, with − without [95% CI] |",
+             "|---|---|---|---|---|---|---|---|"]
+
+    def ci(r: dict[str, Any], key: str, reference: float = 0.0, digits: int = 2) -> str:
+        text = _ci(r[f"{key}_ci_low"], r[f"{key}_ci_high"], digits)
+        side = stats.Interval(r[key], r[f"{key}_ci_low"], r[f"{key}_ci_high"], "").side(
+            reference)
+        return f"**{text}**" if side else text
+
+    labelled = list(zip(CASE_LABELS, rows, strict=True))
+    if aggregate is not None:
+        labelled.append(("**all cases** (mean per seed)", aggregate))
+    for label, r in labelled:
+        lines.append(
+            f"| {label} | {r['effect_reward_diff']:+.3f} | {ci(r, 'effect_reward_diff')} | "
+            f"{r['effect_p_better']:.2f} | {ci(r, 'effect_p_better', 0.5)} | "
+            f"{_crash(r, 'sharing')} | {_crash(r, 'no_sharing')} | "
+            f"{r['effect_crash_pct_diff']:+.1f} {ci(r, 'effect_crash_pct_diff', digits=1)} |")
+    lines += ["", "Nominal reward, with minus without sharing: difference of the means over "
+                  "seeds, 95% BCa bootstrap CI with each scenario's seeds resampled on their own "
+                  "(`scipy.stats.bootstrap(..., paired=False)`). P(with > without): the share of "
+                  "(with-sharing seed, without-sharing seed) pairs in which the with-sharing run "
+                  "scores more, ties counting one half (probability of improvement, Agarwal et "
+                  "al. 2021: Mann-Whitney U / (n m), `scipy.stats.mannwhitneyu`; 0.5: no "
+                  "tendency), 95% percentile bootstrap CI. Crash %: share of seeds, Wilson CI; "
+                  "their difference (% points): bootstrap CI. Bold: a CI that excludes 0 (0.5). "
+                  "All cases: each seed's mean over the 10 cases, then over seeds; its crash % "
+                  "is the share of (seed, case) pairs that crash, with a bootstrap CI over seeds "
+                  "(one seed's cases share its policy: they are not independent trials)."]
+    return "\n".join(lines)
+
+
+def claims_markdown(verdict: dict[str, Any]) -> str:
+    """'The paper's claims, as the figures show them': per claim, the cases that meet it and
+    those where the CI of the with-minus-without difference excludes 0, either way."""
+    n = verdict["cases"]
+    lines = ["### The paper's claims, as the figures show them", ""]
+    if "reward_diff_ci_above_0_cases" not in verdict:
+        return "\n".join(lines + [
+            f"- with sharing, crash-free on the nominal start for every seed: "
+            f"{verdict['sharing_crash_free_cases']} of {n} cases",
+            f"- with-sharing reward >= without-sharing reward: "
+            f"{verdict['sharing_not_worse_cases']} of {n} cases"])
+    seeds = "/".join(str(s) for s in verdict["seeds_per_scenario"])
+    crash_unresolved = (n - verdict["crash_diff_ci_below_0_cases"]
+                        - verdict["crash_diff_ci_above_0_cases"])
+    reward_unresolved = (n - verdict["reward_diff_ci_above_0_cases"]
+                         - verdict["reward_diff_ci_below_0_cases"])
+    upper = verdict["sharing_crash_free_upper_pct_max"]
+    bound = ("" if upper is None else
+             f" (with {seeds} seeds, no crash still allows a crash rate up to "
+             f"{upper:.1f} % at 95 %, Wilson)")
+    lines += [
+        f"1. **With sharing, crash-free in every case.** Met (no seed crashes with sharing) in "
+        f"{verdict['sharing_crash_free_cases']} of {n} cases{bound}. Crash share with minus "
+        f"without sharing, 95% CI: below 0 (sharing crashes less) in "
+        f"{verdict['crash_diff_ci_below_0_cases']} cases, above 0 (sharing crashes more) in "
+        f"{verdict['crash_diff_ci_above_0_cases']}, containing 0 in {crash_unresolved}.",
+        f"2. **Sharing >= no sharing in every case.** Met by the means in "
+        f"{verdict['sharing_not_worse_cases']} of {n} cases. Reward with minus without, 95% "
+        f"CI: above 0 (sharing better) in {verdict['reward_diff_ci_above_0_cases']} cases, "
+        f"below 0 (sharing worse) in {verdict['reward_diff_ci_below_0_cases']}, containing 0 "
+        f"in {reward_unresolved}; P(with > without), 95% CI: above 0.5 in "
+        f"{verdict['p_better_ci_above_half_cases']}, below 0.5 in "
+        f"{verdict['p_better_ci_below_half_cases']}.",
+    ]
+    agg = verdict.get("aggregate")
+    if agg is not None:
+        lines.append(
+            f"3. **Over all cases** (each seed's mean over the {n} cases): with minus without "
+            f"{agg['effect_reward_diff']:+.3f} "
+            f"{_ci(agg['effect_reward_diff_ci_low'], agg['effect_reward_diff_ci_high'])}, "
+            f"P(with > without) {agg['effect_p_better']:.2f} "
+            f"{_ci(agg['effect_p_better_ci_low'], agg['effect_p_better_ci_high'])}; (seed, "
+            f"case) pairs that crash {agg['sharing_crash_pct']:.1f} % with sharing, "
+            f"{agg['no_sharing_crash_pct']:.1f} % without (difference "
+            f"{agg['effect_crash_pct_diff']:+.1f} "
+            f"{_ci(agg['effect_crash_pct_diff_ci_low'], agg['effect_crash_pct_diff_ci_high'], 1)}"
+            f" % points).")
+    lines += ["", "A claim about every case holds, at this confidence, only where every case's "
+                  "CI lies on its side of 0; 'met' counts point estimates. The per-case CIs are "
+                  "95 % each, not jointly: were every effect 0, at least one of 10 independent "
+                  "cases' intervals would exclude 0 by chance in 40 % of tables (1 - 0.95^10)."]
     return "\n".join(lines)
 
 
@@ -184,21 +465,76 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             writer.writerow({"case": label, **row})
 
 
+def _json_ready(value: Any) -> Any:
+    """NaN (an undefined CI) as null, so that summary.json is strict JSON."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return None
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def write_results(out: Path, evaluation: dict[str, Any], title: str, seeds: int,
+                  timing: dict[str, Any], status: str) -> str:
+    """Table 1, the sharing effect, the checks and the timings from `evaluation` (an
+    `eval.json`): writes table1.md, table1.csv, table1.png and summary.json to `out` and
+    returns table1.md's text. `timing` gains "statistics_s" (the CIs' time)."""
+    start = time.perf_counter()
+    rows = table_rows(evaluation)
+    aggregate = aggregate_row(evaluation)
+    verdict = checks(rows, aggregate)
+    timing["statistics_s"] = time.perf_counter() - start
+    wall = timing.get("reproduce_wall_s", timing.get("wall_s", float("nan")))
+    text = [markdown_table(rows, seeds, title), "", effect_table(rows, aggregate), "",
+            beyond_table(rows), "", claims_markdown(verdict), "",
+            "### Timing (this machine, this run)", "",
+            f"- wall-clock after imports: {wall:.1f} s",
+            f"- compilation of the training loop: {timing.get('compile_s', float('nan')):.1f} s;"
+            f" training: {timing.get('train_s', float('nan')):.1f} s "
+            f"({timing.get('env_steps_per_s', float('nan')):,.0f} env steps/s over all runs); "
+            f"evaluation: {timing.get('eval_s', float('nan')):.1f} s; statistics over seeds: "
+            f"{timing['statistics_s']:.2f} s",
+            f"- status: {status}", ""]
+    (out / "table1.md").write_text("\n".join(text))
+    write_csv(out / "table1.csv", rows)
+    ours = {f"{k}_{s}": np.array([r[f"{k}_reward_{s}"] for r in rows])
+            for k in ("sharing", "no_sharing") for s in ("mean", "se", "ci_low", "ci_high")}
+    paper = {f"{k}_{s}": np.array([r[f"paper_{k}_reward_{s}"] for r in rows])
+             for k in ("sharing", "no_sharing") for s in ("mean", "se")}
+    table1_comparison(out / "table1.png", CASE_LABELS, ours, paper, title=title)
+    (out / "summary.json").write_text(json.dumps(_json_ready({
+        "checks": verdict, "timing": timing, "rows": rows, "aggregate": aggregate,
+        "statistics": {"confidence": stats.CONFIDENCE, "n_resamples": stats.N_RESAMPLES,
+                       "seed": stats.SEED, "over": "seeds (runs) per scenario"},
+    }), indent=2) + "\n")
+    return "\n".join(text)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     wall_start = time.perf_counter()
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        check_writable(out)
+        if args.from_run is None:
+            config = config_from_args(args)
+        else:
+            config = config_from_dict(
+                json.loads((args.from_run / "config.json").read_text())["dqn"])
+            evaluation = json.loads((args.from_run / "eval.json").read_text())
+            run = json.loads((args.from_run / "run.json").read_text())
+    except (ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     if args.from_run is not None:
-        evaluation = json.loads((args.from_run / "eval.json").read_text())
-        config = DQNConfig.from_dict(json.loads((args.from_run / "config.json").read_text())["dqn"])
-        run = json.loads((args.from_run / "run.json").read_text())
         timing, status = dict(run["timing"]), f"{run['status']} (tables from {args.from_run})"
         seeds = len({r["seed"] for r in evaluation["runs"]})
     else:
-        config = presets.preset(args.preset, args.n_envs)
-        exp = ExperimentConfig(dqn=config, seeds=tuple(range(args.seeds)),
-                               sharing=(True, False), out=out / "training",
+        setup_compile_cache(args, log=lambda line: print(line, flush=True))
+        exp = ExperimentConfig(dqn=config, seeds=args.seeds, sharing=(True, False),
+                               out=out / "training",
                                evaluation=EvalConfig(num_starts=args.eval_starts,
                                                      reference=not args.no_reference))
         result = run_experiment(exp, log=lambda line: print(line, flush=True))
@@ -206,37 +542,14 @@ def main(argv: list[str] | None = None) -> int:
             print("no evaluation (interrupted): no table written", file=sys.stderr)
             return 130
         evaluation, timing, status = result.evaluation, dict(result.timing), result.status
-        seeds = args.seeds
+        seeds = len(args.seeds)
         timing["reproduce_wall_s"] = time.perf_counter() - wall_start
-    rows = table_rows(evaluation)
-    verdict = checks(rows)
-    wall = timing.get("reproduce_wall_s", timing.get("wall_s", float("nan")))
-    title = (f"Table 1, reproduced: {config.preset} preset, {seeds} seeds per scenario, "
-             f"{config.n_envs} env(s) per run, {config.total_steps:,} env steps per run")
-    text = [markdown_table(rows, seeds, title), "", beyond_table(rows), "",
-            "### The paper's claims, on our nominal-start figures", "",
-            f"- with sharing, crash-free on the nominal start for every seed: "
-            f"{verdict['sharing_crash_free_cases']} of {verdict['cases']} cases",
-            f"- with-sharing reward >= without-sharing reward: "
-            f"{verdict['sharing_not_worse_cases']} of {verdict['cases']} cases", "",
-            "### Timing (this machine, this run)", "",
-            f"- wall-clock after imports: {wall:.1f} s",
-            f"- compilation of the training loop: {timing.get('compile_s', float('nan')):.1f} s;"
-            f" training: {timing.get('train_s', float('nan')):.1f} s "
-            f"({timing.get('env_steps_per_s', float('nan')):,.0f} env steps/s over all runs); "
-            f"evaluation: {timing.get('eval_s', float('nan')):.1f} s",
-            f"- status: {status}", ""]
-    (out / "table1.md").write_text("\n".join(text))
-    write_csv(out / "table1.csv", rows)
-    ours = {f"{k}_{s}": np.array([r[f"{k}_reward_{s}"] for r in rows])
-            for k in ("sharing", "no_sharing") for s in ("mean", "se")}
-    paper = {f"{k}_{s}": np.array([r[f"paper_{k}_reward_{s}"] for r in rows])
-             for k in ("sharing", "no_sharing") for s in ("mean", "se")}
-    table1_comparison(out / "table1.png", CASE_LABELS, ours, paper, title=title)
-    (out / "summary.json").write_text(json.dumps({"checks": verdict, "timing": timing,
-                                                  "rows": rows}, indent=2) + "\n")
-    print("\n".join(text))
-    print(f"wrote {out / 'table1.md'}, table1.csv, table1.png")
+    title = (f"Table 1, reproduced: {config.algorithm.upper()} ({config.preset} preset), "
+             f"{seeds} seeds per scenario, {config.n_envs} env(s) per run, "
+             f"{config.total_steps:,} env steps per run")
+    text = write_results(out, evaluation, title, seeds, timing, status)
+    print(text)
+    print(f"wrote {out / 'table1.md'}, table1.csv, table1.png, summary.json")
     return 0
 
 

@@ -4,7 +4,7 @@ With D > 1 devices (GPUs, or CPU devices made with
 `XLA_FLAGS=--xla_force_host_platform_device_count=D`), `make_mesh` lays them out as a 2-D
 `jax.sharding.Mesh` with axes ("run", "env"): runs are split over "run" as far as their count
 allows (gcd(num_runs, D) devices), the remaining factor splits each run's envs over "env".
-`train.agents.dqn.train.BatchedTrainer` puts the run-indexed arrays on the "run" axis and
+`train.batched.BatchedTrainer` puts the run-indexed arrays on the "run" axis and
 constrains the env-indexed ones (observations, env states) to "env"; parameters, optimiser
 state and replay buffer are replicated along "env". A run's arithmetic does not depend on the
 layout, so a sharded run equals the one-device run (tests/test_train_sharding.py).

@@ -31,7 +31,8 @@ import numpy as np
 
 from train.agents.dqn import config as presets
 from train.agents.dqn.buffer import ReplayBuffer, Transition
-from train.agents.dqn.train import Hyper, Trainer, make_optimizer, stack_trees
+from train.agents.dqn.train import Hyper, Trainer, make_optimizer
+from train.batched import stack_trees
 from train.networks import flops_per_update, init_params
 
 

@@ -123,6 +123,20 @@ class DQNConfig:
 
     # ---------------------------------------------------------------- derived, in iterations
     @property
+    def algorithm(self) -> str:
+        return "dqn"
+
+    @property
+    def layer_norm(self) -> bool:
+        """SB3's Q-network has no LayerNorm (`train.networks.QNetwork`)."""
+        return False
+
+    @property
+    def env_steps_per_iteration(self) -> int:
+        """Transitions per env per iteration (SB3's vectorised step: one)."""
+        return 1
+
+    @property
     def num_iterations(self) -> int:
         """Iterations of the loop: SB3 steps until `num_timesteps >= total_timesteps`."""
         return math.ceil(self.total_steps / self.n_envs)
@@ -161,12 +175,17 @@ class DQNConfig:
         """A JSON-ready dict of every field."""
         out = dataclasses.asdict(self)
         out["hidden_sizes"] = list(self.hidden_sizes)
+        out["algorithm"] = self.algorithm
         return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
         """The inverse of `to_dict`; unknown or missing fields are an error, except the fields
         added since results were first written (`ADDED_FIELDS`, which such files lack)."""
+        data = dict(data)
+        algorithm = data.pop("algorithm", "dqn")  # files written before PQN lack it
+        if algorithm != "dqn":
+            raise ValueError(f"not a DQN config: algorithm {algorithm!r}")
         names = {f.name for f in dataclasses.fields(cls)}
         data = {**ADDED_FIELDS, **data}
         unknown = sorted(set(data) - names)
@@ -179,8 +198,10 @@ class DQNConfig:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
-    def diff(self, other: DQNConfig) -> dict[str, tuple[Any, Any]]:
+    def diff(self, other) -> dict[str, tuple[Any, Any]]:
         """Fields (other than `preset`) whose values differ: name -> (self's, other's)."""
+        if not isinstance(other, DQNConfig):
+            return {"algorithm": (self.algorithm, getattr(other, "algorithm", type(other)))}
         return {f.name: (getattr(self, f.name), getattr(other, f.name))
                 for f in dataclasses.fields(self)
                 if f.name != "preset" and getattr(self, f.name) != getattr(other, f.name)}

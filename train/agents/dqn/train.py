@@ -38,12 +38,11 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
-from jax.sharding import NamedSharding
-from jax.sharding import PartitionSpec as P
 
 from train.agents.dqn.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
 from train.agents.dqn.config import DQNConfig
 from train.agents.dqn.losses import dqn_loss, linear_epsilon
+from train.batched import BatchedTrainer, as_key, constrain_env, default_env
 from train.networks import QNetwork, init_params, make_q_network
 
 METRIC_NAMES = ("episodes", "return_sum", "length_sum", "crashes", "merges", "loss", "q_mean",
@@ -74,6 +73,11 @@ class TrainState:
     sample_key: jax.Array
     env_key: jax.Array
     num_updates: jax.Array
+
+    @property
+    def result_params(self):
+        """The run's policy: its online parameters (SB3's `model.policy` after `learn`)."""
+        return self.params
 
 
 @flax.struct.dataclass
@@ -131,20 +135,6 @@ def learning_rate_at(t: jax.Array, n_envs: int, hyper: Hyper) -> jax.Array:
     return hyper.learning_rate + progress * (hyper.learning_rate_final - hyper.learning_rate)
 
 
-def default_env():
-    """The scenario's JAX env (imported lazily: the trainer itself is env-agnostic)."""
-    import jaxmerge
-
-    return jaxmerge.IntentMerge()
-
-
-def _as_key(key: jax.Array) -> jax.Array:
-    """Typed PRNG keys pass through; legacy uint32 (2,) keys are wrapped."""
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        return key
-    return jax.random.wrap_key_data(key)
-
-
 class Trainer:
     """The DQN's functions for one config and env (all pure; jit/vmap them as you like).
 
@@ -162,6 +152,7 @@ class Trainer:
         self.env_params = self.env.default_params if env_params is None else env_params
         self.mesh = mesh
         self.network: QNetwork = make_q_network(self.env.num_actions, config.hidden_sizes)
+        self.metric_names = METRIC_NAMES
         self.hyper = Hyper.of(config)
 
     # ------------------------------------------------------------------ pieces
@@ -169,18 +160,11 @@ class Trainer:
         """Q-values (..., num_actions) of obs (..., obs_dim)."""
         return self.network.apply(params, obs)
 
-    def _constrain_env(self, tree):
-        """Shard env-indexed leaves over the mesh's "env" axis (no-op without a mesh)."""
-        if self.mesh is None or self.mesh.shape.get("env", 1) == 1:
-            return tree
-        sharding = NamedSharding(self.mesh, P("env"))
-        return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, sharding), tree)
-
     def init(self, key: jax.Array, env_params=None) -> TrainState:
         """A fresh run from its key: network, optimiser, empty buffer, reset envs."""
         c = self.config
         env_params = self.env_params if env_params is None else env_params
-        init_key, explore_key, sample_key, env_key = jax.random.split(_as_key(key), 4)
+        init_key, explore_key, sample_key, env_key = jax.random.split(as_key(key), 4)
         params = init_params(self.network, init_key, self.env.obs_dim)
         # The reset draws from a key of its own, derived so that the env stream's per-iteration
         # keys fold_in(env_key, t) never meet it.
@@ -192,8 +176,8 @@ class Trainer:
             target_params=params,
             opt_state=make_optimizer(self.hyper).init(params),
             buffer=buffer_init(c.buffer_rows, c.n_envs, self.env.obs_dim),
-            env_state=self._constrain_env(env_state),
-            obs=self._constrain_env(obs.astype(jnp.float32)),
+            env_state=constrain_env(self.mesh, env_state),
+            obs=constrain_env(self.mesh, obs.astype(jnp.float32)),
             explore_key=explore_key,
             sample_key=sample_key,
             env_key=env_key,
@@ -289,8 +273,8 @@ class Trainer:
         buffer = buffer_add(state.buffer, Transition(
             obs=state.obs, action=action, reward=reward.astype(jnp.float32),
             next_obs=next_obs.astype(jnp.float32), terminated=terminated))
-        state = state.replace(buffer=buffer, env_state=self._constrain_env(env_state),
-                              obs=self._constrain_env(obs.astype(jnp.float32)))
+        state = state.replace(buffer=buffer, env_state=constrain_env(self.mesh, env_state),
+                              obs=constrain_env(self.mesh, obs.astype(jnp.float32)))
 
         # 3. target copy, before the update (SB3 calls _on_step at the end of the rollout);
         # with `target_update_gradient_steps` the copy is in the training call instead
@@ -368,45 +352,3 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable:
     `jax.vmap(train)(keys, stacked_env_params)` also varies the env's params (e.g. sharing).
     """
     return Trainer(config, env, env_params).train
-
-
-def stack_trees(trees):
-    """Stack pytrees with equal structure along a new leading axis."""
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
-
-
-class BatchedTrainer:
-    """`init(keys (R,), env_params (R, ...))` and `run(state, t0, length, env_params)`, both
-    jitted and vmapped over R runs; with a mesh, run-indexed arrays are sharded over "run"."""
-
-    def __init__(self, trainer: Trainer):
-        self.trainer = trainer
-        mesh = trainer.mesh
-        spmd = "run" if mesh is not None else None
-        self._init = jax.jit(jax.vmap(trainer.init, in_axes=(0, 0), spmd_axis_name=spmd))
-        self._run = jax.jit(
-            jax.vmap(trainer.run, in_axes=(0, None, None, 0, None), spmd_axis_name=spmd),
-            static_argnums=(2,), donate_argnums=(0,))
-
-    def _put(self, tree):
-        mesh = self.trainer.mesh
-        if mesh is None:
-            return tree
-        return jax.device_put(tree, NamedSharding(mesh, P("run")))
-
-    def init(self, keys: jax.Array, env_params) -> TrainState:
-        return self._init(self._put(keys), self._put(env_params))
-
-    def run(self, state: TrainState, t0: int, length: int, env_params,
-            hyper: Hyper | None = None):
-        hyper = self.trainer.hyper if hyper is None else hyper
-        return self._run(state, jnp.int32(t0), length, self._put(env_params), hyper)
-
-    def compile_run(self, state: TrainState, length: int, env_params) -> Callable:
-        """The chunk compiled ahead of time (timed apart from training):
-        `f(state, t0, env_params, hyper) -> (state, metrics)`."""
-        compiled = self._run.lower(state, jnp.int32(0), length, self._put(env_params),
-                                   self.trainer.hyper).compile()
-        return lambda state, t0, env_params, hyper: compiled(
-            state, jnp.int32(t0), self._put(env_params), hyper)
-

@@ -1,0 +1,205 @@
+"""PQN (`train.agents.pqn`) on the stand-in `ChainEnv`: the Q(lambda) targets against a loop
+written from their definition, determinism, independent seeds, chunked == whole, the
+schedules, the best-policy selection, and that it learns."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_train_toy_env import LENGTH, ChainEnv
+
+from train.agents.pqn.config import PQNConfig
+from train.agents.pqn.losses import q_lambda_targets
+from train.agents.pqn.train import Hyper, Trainer, make_train
+from train.batched import stack_trees
+from train.evaluation import greedy_episode
+
+CONFIG = PQNConfig(hidden_sizes=(32, 32), n_envs=8, rollout_steps=4, num_iterations=120,
+                   epochs=2, minibatches=2, learning_rate=3e-3, learning_rate_final=0.0,
+                   lam=0.7, exploration_fraction=0.3, select_every=20, select_starts=2)
+CHUNK = 40
+
+
+@pytest.fixture(scope="module")
+def env():
+    return ChainEnv()
+
+
+@pytest.fixture(scope="module")
+def trained(env):
+    """Seeds [0, 0, 1] trained by the one-call `jit(vmap(train))`."""
+    train = jax.jit(jax.vmap(make_train(CONFIG, env)))
+    keys = jnp.stack([jax.random.key(0), jax.random.key(0), jax.random.key(1)])
+    state, metrics = train(keys)
+    return train, keys, jax.device_get(state), jax.device_get(metrics)
+
+
+def leaves_equal(a, b) -> bool:
+    """Bitwise equal leaves (NaN, the metrics' "no selection score here", equals NaN)."""
+    return all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+               for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
+def run_slice(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def lambda_returns_by_loop(reward, terminated, truncated, next_value, gamma, lam):
+    """The Q(lambda) return from its definition, per env: a lambda-weighted mixture of n-step
+    returns inside each episode's part of the rollout, bootstrapped with max Q of the next
+    state, with the rollout's end and a truncation bootstrapping fully."""
+    steps, envs = reward.shape
+    out = np.zeros((steps, envs))
+    for e in range(envs):
+        later = 0.0
+        for t in reversed(range(steps)):
+            if terminated[t, e]:
+                g = reward[t, e]
+            elif truncated[t, e] or t == steps - 1:
+                g = reward[t, e] + gamma * next_value[t, e]
+            else:
+                g = reward[t, e] + gamma * ((1 - lam) * next_value[t, e] + lam * later)
+            out[t, e] = g
+            later = g
+    return out
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.65, 1.0])
+def test_q_lambda_targets_follow_their_definition(lam):
+    rng = np.random.default_rng(0)
+    steps, envs = 7, 5
+    reward = rng.normal(size=(steps, envs)).astype(np.float32)
+    next_value = rng.normal(size=(steps, envs)).astype(np.float32)
+    ends = rng.random((steps, envs))
+    terminated, truncated = ends < 0.15, (ends >= 0.15) & (ends < 0.3)
+    got = q_lambda_targets(jnp.asarray(reward), jnp.asarray(terminated),
+                           jnp.asarray(terminated | truncated), jnp.asarray(next_value),
+                           jnp.float32(0.95), jnp.float32(lam))
+    want = lambda_returns_by_loop(reward, terminated, truncated, next_value, 0.95, lam)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
+
+
+def test_lambda_one_without_episode_ends_is_the_discounted_return_plus_bootstrap():
+    reward = jnp.asarray([[1.0], [2.0], [3.0]])
+    no = jnp.zeros((3, 1), bool)
+    next_value = jnp.asarray([[10.0], [20.0], [30.0]])
+    got = q_lambda_targets(reward, no, no, next_value, jnp.float32(0.5), jnp.float32(1.0))
+    # G_2 = 3 + 0.5 * 30; G_1 = 2 + 0.5 G_2; G_0 = 1 + 0.5 G_1
+    g2 = 3 + 0.5 * 30
+    np.testing.assert_allclose(np.asarray(got)[:, 0], [1 + 0.5 * (2 + 0.5 * g2),
+                                                       2 + 0.5 * g2, g2], rtol=1e-6)
+
+
+def test_same_seed_same_result(trained):
+    train, keys, state, metrics = trained
+    assert leaves_equal(run_slice(state.params, 0), run_slice(state.params, 1))
+    assert leaves_equal(run_slice(metrics, 0), run_slice(metrics, 1))
+    again_state, again_metrics = jax.device_get(train(keys))
+    assert leaves_equal(again_state.params, state.params)
+    assert leaves_equal(again_metrics, metrics)
+
+
+def test_different_seeds_different_results(trained):
+    _, _, state, metrics = trained
+    for a, b in zip(jax.tree.leaves(run_slice(state.params, 0)),
+                    jax.tree.leaves(run_slice(state.params, 2)), strict=True):
+        assert not np.allclose(a, b)
+    assert not np.array_equal(metrics["return_sum"][0], metrics["return_sum"][2])
+
+
+def test_chunked_run_matches_one_call(env, trained):
+    _, keys, state, metrics = trained
+    trainer = Trainer(CONFIG, env)
+    batched = trainer.batched()
+    params = stack_trees([env.default_params] * 3)
+    chunked = batched.init(keys, params)
+    parts = []
+    for t0 in range(0, CONFIG.num_iterations, CHUNK):
+        chunked, m = batched.run(chunked, t0, CHUNK, params)
+        parts.append(jax.device_get(m))
+    joined = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
+    # Two XLA programs: the episodes (integers) are equal, floats agree to rounding.
+    np.testing.assert_array_equal(joined["episodes"], metrics["episodes"])
+    np.testing.assert_array_equal(joined["crashes"], metrics["crashes"])
+    for a, b in zip(jax.tree.leaves(jax.device_get(chunked.params)),
+                    jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+def test_schedules_and_update_count(env, trained):
+    _, _, state, metrics = trained
+    c = CONFIG
+    eps = metrics["epsilon"][0]
+    decay = int(c.num_iterations * c.exploration_fraction)
+    assert eps[0] == pytest.approx(c.exploration_initial_eps)
+    assert np.all(np.diff(eps[:decay]) < 0)
+    np.testing.assert_allclose(eps[decay:], c.exploration_final_eps)
+    np.testing.assert_array_equal(metrics["updates"][0],
+                                  c.updates_per_iteration * np.arange(1, c.num_iterations + 1))
+    assert int(state.num_updates[0]) == c.num_updates
+    trainer = Trainer(c, env)
+    hyper = Hyper.of(c)
+    assert float(trainer.learning_rate(jnp.int32(0), hyper)) == pytest.approx(c.learning_rate)
+    assert float(trainer.learning_rate(jnp.int32(c.num_updates - 1), hyper)) == pytest.approx(
+        c.learning_rate_final, abs=1e-9)
+    # Every env's episodes are counted: each env steps rollout_steps times per iteration.
+    assert metrics["episodes"][0].sum() <= c.n_envs * c.rollout_steps * c.num_iterations
+
+
+def test_selection_keeps_the_best_scoring_parameters(env, trained):
+    _, _, state, metrics = trained
+    scores = metrics["select_score"][0]
+    taken = ~np.isnan(scores)
+    due = np.zeros(CONFIG.num_iterations, bool)
+    due[CONFIG.select_every - 1::CONFIG.select_every] = True
+    due[-1] = True
+    np.testing.assert_array_equal(taken, due)
+    assert metrics["best_score"][0, -1] == pytest.approx(np.max(scores[taken]))
+    # The kept parameters score what was recorded for them (same starts: same iteration key).
+    trainer = Trainer(CONFIG, env)
+    best_t = int(np.flatnonzero(taken)[np.argmax(scores[taken])])
+    rescored = trainer.selection_score(run_slice(state.result_params, 0),
+                                       jax.random.fold_in(state.select_key[0], best_t),
+                                       env.default_params)
+    assert float(rescored) == pytest.approx(float(np.max(scores[taken])), abs=1e-5)
+
+
+def test_without_selection_the_result_is_the_last_parameters(env):
+    config = CONFIG.replace(select_every=0, num_iterations=4)
+    state, metrics = jax.jit(make_train(config, env))(jax.random.key(3))
+    assert leaves_equal(state.result_params, state.params)
+    assert np.all(np.isnan(np.asarray(metrics["select_score"])))
+
+
+def test_it_learns_the_chain(env, trained):
+    _, _, state, metrics = trained
+    trainer = Trainer(CONFIG, env)
+    params = env.default_params
+    for run in (0, 2):
+        run_params = run_slice(state.result_params, run)
+        for start in (0, 1):
+            obs, env_state = env.reset_case(jax.random.key(0), start, params)
+            episode = greedy_episode(env, trainer.apply, run_params, obs, env_state, params,
+                                     jax.random.key(1), 12)
+            assert bool(episode["merged"]) and not bool(episode["crashed"])  # reached the goal
+            assert int(episode["length"]) == LENGTH - 1 - start
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"minibatches": 3}, "must divide"),
+    ({"n_envs": 0}, "positive int"),
+    ({"lam": 1.5}, r"\[0, 1\]"),
+    ({"loss": "l1"}, "loss must be"),
+    ({"select_every": -1}, ">= 0"),
+])
+def test_config_rejects_bad_values(changes, message):
+    with pytest.raises(ValueError, match=message):
+        CONFIG.replace(**changes)
+
+
+def test_config_round_trips_through_its_dict():
+    assert PQNConfig.from_dict(CONFIG.to_dict()) == CONFIG
+    with pytest.raises(ValueError, match="not a PQN config"):
+        PQNConfig.from_dict({**CONFIG.to_dict(), "algorithm": "dqn"})

@@ -1,0 +1,192 @@
+"""PQN's configuration: one typed, frozen, hashable dataclass, and its preset.
+
+PQN (Gallici et al. 2024, "Simplifying Deep Temporal Difference Learning"; purejaxql's
+`pqn_gymnax.py`) is Q-learning made for many parallel envs: no replay buffer and no target
+network; each iteration rolls every env out for `rollout_steps` steps with the current
+epsilon-greedy policy, computes Q(lambda) returns from that rollout, and takes `epochs` passes
+of `minibatches` gradient steps over it. A LayerNorm in every hidden layer keeps it stable.
+
+Counts are in the loop's units: an *iteration* is one rollout of `rollout_steps` steps of all
+`n_envs` envs followed by its updates, so a run collects
+`num_iterations * rollout_steps * n_envs` transitions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+LOSSES = ("mse", "huber")
+
+
+@dataclasses.dataclass(frozen=True)
+class PQNConfig:
+    """Hyperparameters of one PQN run.
+
+    Attributes:
+        hidden_sizes: widths of the MLP's hidden layers (Dense -> LayerNorm -> ReLU).
+        layer_norm: LayerNorm in the hidden layers (PQN's; off only to measure its effect).
+        n_envs: environments stepped in parallel per run.
+        rollout_steps: steps of every env per iteration (PQN's NUM_STEPS).
+        num_iterations: rollouts (and update phases) in the run.
+        epochs: passes over each rollout's transitions (NUM_EPOCHS).
+        minibatches: gradient steps per pass over one rollout (NUM_MINIBATCHES); each takes
+            rollout_steps * n_envs / minibatches transitions.
+        replay_rollouts: rollouts kept, with the Q(lambda) targets computed when each was
+            collected; each pass goes over all of them (replay_rollouts x minibatches gradient
+            steps). 1 is PQN as published (each rollout is used for one iteration only).
+        learning_rate: Adam's step size at the start.
+        learning_rate_final: Adam's step size at the last update (linear in between, as
+            purejaxql's `LR_LINEAR_DECAY`); equal to `learning_rate` for a constant rate.
+        max_grad_norm: global gradient-norm clip.
+        adam_eps: Adam's epsilon.
+        gamma: discount factor (the paper's 0.95).
+        lam: the Q(lambda) trace parameter: 0 gives one-step Q-learning targets, 1 the
+            rollout's Monte-Carlo returns bootstrapped at its end.
+        loss: "mse" (PQN's 0.5 (Q - G)^2) or "huber" (delta 1, as SB3's DQN).
+        exploration_initial_eps, exploration_final_eps: epsilon at the start and after the
+            decay (linear over the first `exploration_fraction` of the iterations).
+        exploration_fraction: share of the iterations over which epsilon decays.
+        select_every: every this many iterations (and after the last), score the greedy
+            policy on `select_starts` fresh training-distribution starts per case and keep
+            the best parameters so far as the run's result (SB3's `EvalCallback` with
+            `best_model_save_path`); 0: the run's result is its last parameters.
+        select_starts: jittered starts per case in each selection score (drawn from the
+            run's own key, never the evaluation's starts).
+        preset: the preset this config was made from (informative; "custom" otherwise).
+    """
+
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    layer_norm: bool = True
+    n_envs: int = 256
+    rollout_steps: int = 4
+    num_iterations: int = 100
+    epochs: int = 2
+    minibatches: int = 4
+    replay_rollouts: int = 1
+    learning_rate: float = 1e-3
+    learning_rate_final: float = 1e-3
+    max_grad_norm: float = 10.0
+    adam_eps: float = 1e-8
+    gamma: float = 0.95
+    lam: float = 0.65
+    loss: str = "mse"
+    exploration_initial_eps: float = 1.0
+    exploration_final_eps: float = 0.05
+    exploration_fraction: float = 0.3
+    select_every: int = 0
+    select_starts: int = 8
+    preset: str = "custom"
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        for name in ("n_envs", "rollout_steps", "num_iterations", "epochs", "minibatches",
+                     "replay_rollouts", "select_starts"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not isinstance(self.select_every, int) or self.select_every < 0:
+            raise ValueError(f"select_every must be an int >= 0, got {self.select_every!r}")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(f"hidden_sizes must be non-empty and positive, got "
+                             f"{self.hidden_sizes}")
+        if (self.rollout_steps * self.n_envs) % self.minibatches:
+            raise ValueError(f"minibatches ({self.minibatches}) must divide rollout_steps x "
+                             f"n_envs ({self.rollout_steps} x {self.n_envs})")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        for name in ("gamma", "lam", "exploration_initial_eps", "exploration_final_eps"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+        if not 0.0 < self.exploration_fraction <= 1.0:
+            raise ValueError(f"exploration_fraction must lie in (0, 1], got "
+                             f"{self.exploration_fraction}")
+        for name in ("learning_rate", "max_grad_norm", "adam_eps"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.learning_rate_final >= 0.0:
+            raise ValueError(f"learning_rate_final must be >= 0, got {self.learning_rate_final}")
+
+    # ---------------------------------------------------------------- derived
+    @property
+    def algorithm(self) -> str:
+        return "pqn"
+
+    @property
+    def env_steps_per_iteration(self) -> int:
+        """Transitions per env per iteration."""
+        return self.rollout_steps
+
+    @property
+    def total_steps(self) -> int:
+        """Transitions collected per run."""
+        return self.num_iterations * self.rollout_steps * self.n_envs
+
+    @property
+    def batch_size(self) -> int:
+        """Transitions per gradient step."""
+        return self.rollout_steps * self.n_envs // self.minibatches
+
+    @property
+    def updates_per_iteration(self) -> int:
+        return self.epochs * self.replay_rollouts * self.minibatches
+
+    @property
+    def num_updates(self) -> int:
+        """Gradient steps per run."""
+        return self.num_iterations * self.updates_per_iteration
+
+    def static_key(self) -> tuple:
+        """The fields the compiled program is built from; configs equal here share one program
+        (the others are traced inputs, `train.agents.pqn.train.Hyper`)."""
+        return ("pqn", self.hidden_sizes, self.layer_norm, self.n_envs, self.rollout_steps,
+                self.epochs, self.minibatches, self.replay_rollouts, self.loss,
+                self.select_every, self.select_starts)
+
+    # ---------------------------------------------------------------- (de)serialisation
+    def replace(self, **changes: Any) -> PQNConfig:
+        """A copy with some fields changed (marked "custom" unless `preset` is given)."""
+        changes.setdefault("preset", "custom")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["hidden_sizes"] = list(self.hidden_sizes)
+        out["algorithm"] = self.algorithm
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PQNConfig:
+        """The inverse of `to_dict`; unknown or missing fields are an error."""
+        data = dict(data)
+        algorithm = data.pop("algorithm", "pqn")
+        if algorithm != "pqn":
+            raise ValueError(f"not a PQN config: algorithm {algorithm!r}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown, missing = sorted(set(data) - names), sorted(names - set(data))
+        if unknown or missing:
+            raise ValueError(f"not a PQNConfig: unknown fields {unknown}, missing {missing}")
+        data["hidden_sizes"] = tuple(data["hidden_sizes"])
+        return cls(**data)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    def diff(self, other) -> dict[str, tuple[Any, Any]]:
+        """Fields (other than `preset`) whose values differ: name -> (self's, other's)."""
+        if not isinstance(other, PQNConfig):
+            return {"algorithm": (self.algorithm, getattr(other, "algorithm", type(other)))}
+        return {f.name: (getattr(self, f.name), getattr(other, f.name))
+                for f in dataclasses.fields(self)
+                if f.name != "preset" and getattr(self, f.name) != getattr(other, f.name)}
+
+
+PQN_N_ENVS = 256  # envs per run of the preset at its reference scale
+
+
+def pqn(n_envs: int = PQN_N_ENVS) -> PQNConfig:
+    """The PQN preset at `n_envs` envs per run (placeholder numbers until tuned)."""
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    return PQNConfig(n_envs=n_envs, preset="pqn")

@@ -1,0 +1,353 @@
+"""The PQN loop: the whole run is one `lax.scan`, vmappable over seeds.
+
+One iteration t (0-based) of the loop, with N = `config.n_envs`, T = `config.rollout_steps`:
+
+1. roll every env out for T steps, acting epsilon-greedily on the current Q-network
+   (epsilon = linear from `exploration_initial_eps` to `exploration_final_eps` over the first
+   `exploration_fraction` of the iterations; every env flips its own coin), envs auto-reset;
+2. compute the Q(lambda) targets of the T x N transitions with the same network
+   (`train.agents.pqn.losses.q_lambda_targets`; only a termination stops the bootstrap);
+3. `epochs` passes over the T x N transitions, each shuffled and cut into `minibatches`
+   gradient steps (loss on Q(s, a), gradients clipped to `max_grad_norm`, Adam with the
+   learning rate linear from `learning_rate` to `learning_rate_final` over the run);
+4. with `select_every` > 0, every `select_every` iterations and after the last one, score the
+   greedy policy on fresh training-distribution starts (`select_starts` jittered starts of
+   each of the 10 cases, drawn from the run's own key) and keep the best-scoring parameters
+   (SB3's `EvalCallback(best_model_save_path=...)`); the run's result (`result_params`) is
+   those, or the last parameters without selection.
+
+Keys: each run's key is split once into independent streams (network initialisation,
+exploration, minibatch shuffles, environments, selection starts); iteration t uses
+`fold_in(stream, t)`, so a chunked run draws exactly what the one-call run draws.
+
+The env API is `train.agents.dqn.train`'s (gymnax-style, auto-reset, `info["final_obs"]`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxmerge import scenario as sc
+from train.agents.pqn.config import PQNConfig
+from train.agents.pqn.losses import pqn_loss, q_lambda_targets
+from train.batched import BatchedTrainer, as_key, constrain_env, default_env
+from train.networks import QNetwork, init_params, make_q_network
+
+METRIC_NAMES = ("episodes", "return_sum", "length_sum", "crashes", "merges", "loss", "q_mean",
+                "epsilon", "updates", "select_score", "best_score")
+
+
+@flax.struct.dataclass
+class PQNState:
+    """Everything the loop carries (unbatched shapes; vmapped runs add a leading run axis).
+
+    Attributes:
+        params: the Q-network's parameters.
+        opt_state: Adam's state (with the clip's empty state).
+        env_state: the envs' states, leaves (n_envs, ...).
+        obs: (n_envs, obs_dim) float32, the current observations.
+        explore_key, shuffle_key, env_key, select_key: the run's base keys of those streams.
+        num_updates: () int32, gradient steps done so far.
+        best_params: the best-scoring parameters so far (= params without selection).
+        best_score: () float32, their selection score (-inf before the first).
+        replay: the last `replay_rollouts` rollouts' {"obs" (S, obs_dim), "action" (S,),
+            "target" (S,), "valid" (S,) bool}, S = replay_rollouts x rollout_steps x n_envs,
+            rollout k in rows [k T N, (k + 1) T N).
+    """
+
+    params: Any
+    opt_state: Any
+    env_state: Any
+    obs: jax.Array
+    explore_key: jax.Array
+    shuffle_key: jax.Array
+    env_key: jax.Array
+    select_key: jax.Array
+    num_updates: jax.Array
+    best_params: Any
+    best_score: jax.Array
+    replay: Any
+
+    @property
+    def result_params(self):
+        """The run's policy: the selected parameters (or the last ones without selection)."""
+        return self.best_params
+
+
+@flax.struct.dataclass
+class Hyper:
+    """The config's numbers that do not fix a shape, as traced scalars (configs that differ
+    only here share one compiled program). `Hyper.of(config)` fills them."""
+
+    learning_rate: jax.Array
+    learning_rate_final: jax.Array
+    max_grad_norm: jax.Array
+    adam_eps: jax.Array
+    gamma: jax.Array
+    lam: jax.Array
+    exploration_initial_eps: jax.Array
+    exploration_final_eps: jax.Array
+    exploration_fraction: jax.Array
+    num_iterations: jax.Array  # () int32
+
+    @classmethod
+    def of(cls, config: PQNConfig) -> Hyper:
+        floats = ("learning_rate", "learning_rate_final", "max_grad_norm", "adam_eps", "gamma",
+                  "lam", "exploration_initial_eps", "exploration_final_eps",
+                  "exploration_fraction")
+        return cls(**{name: jnp.asarray(getattr(config, name), jnp.float32) for name in floats},
+                   num_iterations=jnp.asarray(config.num_iterations, jnp.int32))
+
+
+def make_optimizer(hyper: Hyper, learning_rate: jax.Array) -> optax.GradientTransformation:
+    """Gradients clipped to a global norm, then Adam at `learning_rate` (the state does not
+    depend on the rate, so the scheduled rate is passed at each step)."""
+    return optax.chain(optax.clip_by_global_norm(hyper.max_grad_norm),
+                       optax.adam(learning_rate, eps=hyper.adam_eps))
+
+
+class Trainer:
+    """PQN's functions for one config and env (all pure; jit/vmap them as you like).
+
+    Args:
+        config: the hyperparameters.
+        env: a gymnax-style env (default `jaxmerge.IntentMerge()`); selection needs its
+            `reset_case` (without selection any env of that API works).
+        env_params: the env's params used when none are passed.
+        mesh: a ("run", "env") `jax.sharding.Mesh` or None (`train.sharding`).
+    """
+
+    metric_names = METRIC_NAMES
+
+    def __init__(self, config: PQNConfig, env=None, env_params=None, mesh=None):
+        self.config = config
+        self.env = default_env() if env is None else env
+        self.env_params = self.env.default_params if env_params is None else env_params
+        self.mesh = mesh
+        self.network: QNetwork = make_q_network(self.env.num_actions, config.hidden_sizes,
+                                                config.layer_norm)
+        self.hyper = Hyper.of(config)
+
+    def apply(self, params, obs: jax.Array) -> jax.Array:
+        """Q-values (..., num_actions) of obs (..., obs_dim)."""
+        return self.network.apply(params, obs)
+
+    def init(self, key: jax.Array, env_params=None) -> PQNState:
+        """A fresh run from its key: network, optimiser, reset envs."""
+        c = self.config
+        env_params = self.env_params if env_params is None else env_params
+        init_key, explore_key, shuffle_key, env_key, select_key = jax.random.split(
+            as_key(key), 5)
+        params = init_params(self.network, init_key, self.env.obs_dim)
+        reset_key, env_key = jax.random.split(env_key)
+        obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
+            jax.random.split(reset_key, c.n_envs), env_params)
+        return PQNState(
+            params=params,
+            opt_state=make_optimizer(self.hyper, self.hyper.learning_rate).init(params),
+            env_state=constrain_env(self.mesh, env_state),
+            obs=constrain_env(self.mesh, obs.astype(jnp.float32)),
+            explore_key=explore_key, shuffle_key=shuffle_key, env_key=env_key,
+            select_key=select_key,
+            num_updates=jnp.zeros((), jnp.int32),
+            best_params=params,
+            best_score=jnp.full((), -jnp.inf, jnp.float32),
+            replay=self._empty_replay(),
+        )
+
+    def _empty_replay(self):
+        c = self.config
+        size = c.replay_rollouts * c.rollout_steps * c.n_envs
+        return {"obs": jnp.zeros((size, self.env.obs_dim), jnp.float32),
+                "action": jnp.zeros((size,), jnp.int32),
+                "target": jnp.zeros((size,), jnp.float32),
+                "valid": jnp.zeros((size,), bool)}
+
+    # ------------------------------------------------------------------ schedules
+    def epsilon(self, t: jax.Array, hyper: Hyper) -> jax.Array:
+        """() epsilon of iteration t's rollout."""
+        progress = t / (hyper.num_iterations.astype(jnp.float32) * hyper.exploration_fraction)
+        return jnp.where(progress >= 1.0, hyper.exploration_final_eps,
+                         hyper.exploration_initial_eps + progress
+                         * (hyper.exploration_final_eps - hyper.exploration_initial_eps))
+
+    def learning_rate(self, update: jax.Array, hyper: Hyper) -> jax.Array:
+        """() the learning rate of gradient step `update` (0-based): linear over the run."""
+        total = jnp.maximum(hyper.num_iterations * self.config.updates_per_iteration - 1, 1)
+        progress = jnp.minimum(update / total.astype(jnp.float32), 1.0)
+        return hyper.learning_rate + progress * (hyper.learning_rate_final - hyper.learning_rate)
+
+    # ------------------------------------------------------------------ pieces
+    def _rollout(self, state: PQNState, t: jax.Array, env_params, epsilon: jax.Array):
+        """T steps of every env. Returns (obs, env_state) after it and the (T, N) rollout."""
+        c, env = self.config, self.env
+        explore_key = jax.random.fold_in(state.explore_key, t)
+        env_key = jax.random.fold_in(state.env_key, t)
+
+        def one(carry, k):
+            obs, env_state = carry
+            coin_key, action_key = jax.random.split(jax.random.fold_in(explore_key, k))
+            greedy = jnp.argmax(self.apply(state.params, obs), axis=-1).astype(jnp.int32)
+            random_action = jax.random.randint(action_key, (c.n_envs,), 0, env.num_actions,
+                                               jnp.int32)
+            explore = jax.random.uniform(coin_key, (c.n_envs,)) < epsilon
+            action = jnp.where(explore, random_action, greedy)
+            step_keys = jax.random.split(jax.random.fold_in(env_key, k), c.n_envs)
+            next_obs, env_state, reward, terminated, truncated, info = jax.vmap(
+                env.step, in_axes=(0, 0, 0, None))(step_keys, env_state, action, env_params)
+            done = terminated | truncated
+            next_obs = constrain_env(self.mesh, next_obs.astype(jnp.float32))
+            env_state = constrain_env(self.mesh, env_state)
+            # The state after the step: a finished episode's last observation (bootstrapped
+            # from if it was truncated), not the auto-reset's first.
+            after = jnp.where(done[:, None], info["final_obs"].astype(jnp.float32), next_obs)
+            step = {"obs": obs, "action": action, "reward": reward.astype(jnp.float32),
+                    "terminated": terminated, "done": done, "after": after,
+                    **{name: jnp.where(done, info[name], 0).astype(jnp.float32)
+                       for name in ("episode_return", "episode_length", "episode_crashed",
+                                    "episode_merged") if name in info}}
+            return (next_obs, env_state), step
+
+        (obs, env_state), rollout = jax.lax.scan(one, (state.obs, state.env_state),
+                                                 jnp.arange(c.rollout_steps))
+        return obs, env_state, rollout
+
+    def _store(self, replay, rollout, targets: jax.Array, t: jax.Array):
+        """Write iteration t's rollout (and its targets) over the oldest one kept."""
+        c = self.config
+        size = c.rollout_steps * c.n_envs
+        start = (t % c.replay_rollouts) * size
+        new = {"obs": rollout["obs"].reshape(size, -1), "action": rollout["action"].reshape(size),
+               "target": targets.reshape(size), "valid": jnp.ones((size,), bool)}
+        return {k: jax.lax.dynamic_update_slice_in_dim(replay[k], new[k], start, axis=0)
+                for k in replay}
+
+    def _update(self, state: PQNState, t: jax.Array, hyper: Hyper):
+        """`epochs` shuffled passes of `replay_rollouts x minibatches` gradient steps over the
+        kept rollouts (rows not yet written are masked out of the loss)."""
+        c = self.config
+        size = c.replay_rollouts * c.rollout_steps * c.n_envs
+        shuffle_key = jax.random.fold_in(state.shuffle_key, t)
+
+        def minibatch_step(carry, batch):
+            params, opt_state, num_updates = carry
+            (loss, q), grads = jax.value_and_grad(pqn_loss, has_aux=True)(
+                params, self.network.apply, batch["obs"], batch["action"], batch["target"],
+                c.loss, batch["valid"])
+            optimizer = make_optimizer(hyper, self.learning_rate(num_updates, hyper))
+            updates, opt_state = optimizer.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state, num_updates + 1), (
+                loss, jnp.mean(q))
+
+        def epoch(carry, e):
+            order = jax.random.permutation(jax.random.fold_in(shuffle_key, e), size)
+            batches = jax.tree.map(
+                lambda x: x[order].reshape(c.replay_rollouts * c.minibatches, -1, *x.shape[1:]),
+                state.replay)
+            return jax.lax.scan(minibatch_step, carry, batches)
+
+        (params, opt_state, num_updates), (losses, qs) = jax.lax.scan(
+            epoch, (state.params, state.opt_state, state.num_updates), jnp.arange(c.epochs))
+        return state.replace(params=params, opt_state=opt_state, num_updates=num_updates), (
+            jnp.mean(losses), jnp.mean(qs))
+
+    def selection_score(self, params, key: jax.Array, env_params) -> jax.Array:
+        """() mean return of the greedy policy over `select_starts` jittered starts of each
+        case, drawn from `key` (the run's selection stream)."""
+        from train.evaluation import greedy_episode  # evaluation imports nothing of ours
+
+        c, env = self.config, self.env
+        num_cases = len(sc.CASES)
+        cases = jnp.repeat(jnp.arange(num_cases, dtype=jnp.int32), c.select_starts)
+        reset_key, step_key = jax.random.split(key)
+        jittered = env_params.replace(jitter=jnp.ones_like(env_params.jitter))
+        obs, states = jax.vmap(env.reset_case, in_axes=(0, 0, None))(
+            jax.random.split(reset_key, cases.shape[0]), cases, jittered)
+        episodes = jax.vmap(greedy_episode, in_axes=(None, None, None, 0, 0, None, 0, None))(
+            env, self.apply, params, obs, states, jittered,
+            jax.random.split(step_key, cases.shape[0]), sc.MAX_EPISODE_STEPS)
+        return jnp.mean(episodes["return"])
+
+    def _select(self, state: PQNState, t: jax.Array, env_params, hyper: Hyper):
+        """Score the current parameters and keep them if they beat the best so far."""
+        c = self.config
+        last = t + 1 == hyper.num_iterations
+        due = ((t + 1) % c.select_every == 0) | last
+
+        def score():
+            return self.selection_score(state.params, jax.random.fold_in(state.select_key, t),
+                                        env_params)
+
+        value = jax.lax.cond(due, score, lambda: jnp.full((), -jnp.inf, jnp.float32))
+        better = value > state.best_score
+        best = jax.tree.map(lambda new, old: jnp.where(better, new, old), state.params,
+                            state.best_params)
+        return state.replace(best_params=best,
+                             best_score=jnp.maximum(value, state.best_score)), jnp.where(
+                                 due, value, jnp.nan)
+
+    def step(self, state: PQNState, t: jax.Array, env_params=None, hyper: Hyper | None = None):
+        """One iteration t (see the module docstring). Returns (state, metrics of it).
+
+        `t` and `hyper` must not be batched under vmap (the selection is a `lax.cond` on t).
+        """
+        env_params = self.env_params if env_params is None else env_params
+        h = self.hyper if hyper is None else hyper
+        epsilon = self.epsilon(t, h)
+        obs, env_state, rollout = self._rollout(state, t, env_params, epsilon)
+        next_value = jnp.max(self.apply(state.params, rollout["after"]), axis=-1)
+        targets = q_lambda_targets(rollout["reward"], rollout["terminated"], rollout["done"],
+                                   next_value, h.gamma, h.lam)
+        state = state.replace(obs=obs, env_state=env_state,
+                              replay=self._store(state.replay, rollout, targets, t))
+        state, (loss, q_mean) = self._update(state, t, h)
+        if self.config.select_every:
+            state, select_score = self._select(state, t, env_params, h)
+        else:
+            state = state.replace(best_params=state.params)
+            select_score = jnp.full((), jnp.nan, jnp.float32)
+
+        def total(name):
+            return jnp.sum(rollout[name]) if name in rollout else jnp.zeros((), jnp.float32)
+
+        metrics = {
+            "episodes": jnp.sum(rollout["done"].astype(jnp.float32)),
+            "return_sum": total("episode_return"),
+            "length_sum": total("episode_length"),
+            "crashes": total("episode_crashed"),
+            "merges": total("episode_merged"),
+            "loss": loss,
+            "q_mean": q_mean,
+            "epsilon": epsilon.astype(jnp.float32),
+            "updates": state.num_updates.astype(jnp.float32),
+            "select_score": select_score.astype(jnp.float32),
+            "best_score": state.best_score,
+        }
+        return state, metrics
+
+    def run(self, state: PQNState, t0: jax.Array, length: int, env_params=None,
+            hyper: Hyper | None = None):
+        """Iterations t0 .. t0 + length - 1 in one `lax.scan`; metrics {name: (length,)}."""
+        ts = jnp.asarray(t0, jnp.int32) + jnp.arange(length, dtype=jnp.int32)
+        return jax.lax.scan(lambda s, t: self.step(s, t, env_params, hyper), state, ts)
+
+    def train(self, key: jax.Array, env_params=None):
+        """The whole run from one key: `init` then every iteration. (state, metrics)."""
+        state = self.init(key, env_params)
+        return self.run(state, 0, self.config.num_iterations, env_params)
+
+    def batched(self) -> BatchedTrainer:
+        """Jitted, vmapped (over runs) `init` and `run`, sharded over `self.mesh` if set."""
+        return BatchedTrainer(self)
+
+
+def make_train(config: PQNConfig, env=None, env_params=None) -> Callable:
+    """`train(key, env_params=None) -> (state, metrics)`, pure: `jax.jit(jax.vmap(train))`
+    of a batch of keys trains that many independent runs at once."""
+    return Trainer(config, env, env_params).train

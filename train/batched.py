@@ -1,0 +1,78 @@
+"""What both learners' loops share: keys, env sharding, and the jitted, vmapped-over-runs
+wrapper of a trainer's `init` and `run` (`BatchedTrainer`).
+
+A trainer (`train.agents.dqn.train.Trainer`, `train.agents.pqn.train.Trainer`) has
+`init(key, env_params) -> state`, `run(state, t0, length, env_params, hyper) -> (state,
+metrics)`, a `hyper` (its traced hyperparameters) and a `mesh` (or None).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+
+def default_env():
+    """The scenario's JAX env (imported lazily: the trainers themselves are env-agnostic)."""
+    import jaxmerge
+
+    return jaxmerge.IntentMerge()
+
+
+def as_key(key: jax.Array) -> jax.Array:
+    """Typed PRNG keys pass through; legacy uint32 (2,) keys are wrapped."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    return jax.random.wrap_key_data(key)
+
+
+def constrain_env(mesh, tree):
+    """Shard env-indexed leaves over the mesh's "env" axis (no-op without a mesh)."""
+    if mesh is None or mesh.shape.get("env", 1) == 1:
+        return tree
+    sharding = NamedSharding(mesh, P("env"))
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, sharding), tree)
+
+
+def stack_trees(trees):
+    """Stack pytrees with equal structure along a new leading axis."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+class BatchedTrainer:
+    """`init(keys (R,), env_params (R, ...))` and `run(state, t0, length, env_params)`, both
+    jitted and vmapped over R runs; with a mesh, run-indexed arrays are sharded over "run"."""
+
+    def __init__(self, trainer):
+        self.trainer = trainer
+        mesh = trainer.mesh
+        spmd = "run" if mesh is not None else None
+        self._init = jax.jit(jax.vmap(trainer.init, in_axes=(0, 0), spmd_axis_name=spmd))
+        self._run = jax.jit(
+            jax.vmap(trainer.run, in_axes=(0, None, None, 0, None), spmd_axis_name=spmd),
+            static_argnums=(2,), donate_argnums=(0,))
+
+    def _put(self, tree):
+        mesh = self.trainer.mesh
+        if mesh is None:
+            return tree
+        return jax.device_put(tree, NamedSharding(mesh, P("run")))
+
+    def init(self, keys: jax.Array, env_params):
+        return self._init(self._put(keys), self._put(env_params))
+
+    def run(self, state, t0: int, length: int, env_params, hyper=None):
+        hyper = self.trainer.hyper if hyper is None else hyper
+        return self._run(state, jnp.int32(t0), length, self._put(env_params), hyper)
+
+    def compile_run(self, state, length: int, env_params) -> Callable:
+        """The chunk compiled ahead of time (timed apart from training):
+        `f(state, t0, env_params, hyper) -> (state, metrics)`."""
+        compiled = self._run.lower(state, jnp.int32(0), length, self._put(env_params),
+                                   self.trainer.hyper).compile()
+        return lambda state, t0, env_params, hyper: compiled(
+            state, jnp.int32(t0), self._put(env_params), hyper)
