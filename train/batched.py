@@ -69,10 +69,22 @@ class BatchedTrainer:
         hyper = self.trainer.hyper if hyper is None else hyper
         return self._run(state, jnp.int32(t0), length, self._put(env_params), hyper)
 
-    def compile_run(self, state, length: int, env_params) -> Callable:
-        """The chunk compiled ahead of time (timed apart from training):
-        `f(state, t0, env_params, hyper) -> (state, metrics)`."""
+    def compile_run(self, state, length: int, env_params) -> CompiledChunk:
+        """The chunk compiled ahead of time (timed apart from training)."""
         compiled = self._run.lower(state, jnp.int32(0), length, self._put(env_params),
                                    self.trainer.hyper).compile()
-        return lambda state, t0, env_params, hyper: compiled(
-            state, jnp.int32(t0), self._put(env_params), hyper)
+        return CompiledChunk(compiled, self._put)
+
+
+class CompiledChunk:
+    """A compiled chunk of iterations: `chunk(state, t0, env_params, hyper) -> (state,
+    metrics)`; `peak_bytes` is XLA's estimate of its peak memory (arguments, outputs and
+    temporaries; None where the backend does not say)."""
+
+    def __init__(self, compiled, put: Callable):
+        self._compiled, self._put = compiled, put
+        stats = compiled.memory_analysis()
+        self.peak_bytes = getattr(stats, "peak_memory_in_bytes", None) if stats else None
+
+    def __call__(self, state, t0: int, env_params, hyper):
+        return self._compiled(state, jnp.int32(t0), self._put(env_params), hyper)

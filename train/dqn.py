@@ -91,9 +91,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str) ->
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the evaluation in the highway-env reference simulator")
     parser.add_argument("--compile-cache", type=Path, default=compile_cache.default_directory(),
-                        help="JAX's persistent compilation cache (a repeated command compiles "
-                             f"in seconds); ${compile_cache.ENVIRONMENT_VARIABLE} sets the "
-                             "default")
+                        help="the folder of JAX's persistent compilation cache (a repeated "
+                             "command compiles in seconds); $" + compile_cache.ENV_VAR
+                             + " sets the default (off: 'off')")
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="compile everything afresh, leaving the cache alone")
 
@@ -134,7 +134,12 @@ def config_from_args(args: argparse.Namespace) -> agents.AgentConfig:
 def setup_compile_cache(args: argparse.Namespace, log=print) -> None:
     """Turn JAX's persistent compilation cache on (or leave it off) as the arguments say."""
     directory = None if args.no_compile_cache else args.compile_cache
-    used = compile_cache.enable(directory)
+    try:
+        used = compile_cache.enable(directory)
+    except OSError as error:
+        used = compile_cache.enable(None)
+        log(f"compilation cache: off ({directory} cannot be used: {error.strerror or error})")
+        return
     log(f"compilation cache: {used}" if used else "compilation cache: off")
 
 

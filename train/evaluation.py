@@ -106,34 +106,36 @@ class Evaluator:
         self.env, self.apply_fn, self.config = env, apply_fn, config
         nominal_key, jitter_key = jax.random.split(jax.random.key(config.seed))
         num_cases, n = len(sc.CASES), config.num_starts
-        self._cases = jnp.repeat(jnp.arange(num_cases, dtype=jnp.int32), n)
         reset_key, step_key = jax.random.split(jitter_key)
-        self._reset_keys = jax.random.split(reset_key, num_cases * n)
-        self._step_keys = jax.random.split(step_key, num_cases * n)
         nominal_reset_key, nominal_step_key = jax.random.split(nominal_key)
-        self._nominal_reset_keys = jax.random.split(nominal_reset_key, num_cases)
-        self._nominal_step_keys = jax.random.split(nominal_step_key, num_cases)
-
+        # The nominal starts and the jittered ones are one batch of episodes (one copy of the
+        # env's step in the compiled program, not two): episode i has its own `jitter` flag.
+        # The jittered starts are the same for every run (common random numbers).
+        episode_cases = jnp.concatenate([jnp.arange(num_cases, dtype=jnp.int32),
+                                         jnp.repeat(jnp.arange(num_cases, dtype=jnp.int32), n)])
+        episode_jitter = jnp.concatenate([jnp.zeros(num_cases, bool),
+                                          jnp.ones(num_cases * n, bool)])
+        episode_reset_keys = jnp.concatenate([jax.random.split(nominal_reset_key, num_cases),
+                                              jax.random.split(reset_key, num_cases * n)])
+        episode_step_keys = jnp.concatenate([jax.random.split(nominal_step_key, num_cases),
+                                             jax.random.split(step_key, num_cases * n)])
         episode = lambda p, o, s, ep, k: greedy_episode(  # noqa: E731
             env, apply_fn, p, o, s, ep, k, config.max_steps)
-        over_episodes = jax.vmap(episode, in_axes=(None, 0, 0, None, 0))
+        over_episodes = jax.vmap(episode, in_axes=(None, 0, 0, 0, 0))
 
         def one_run(params, env_params):
-            # The nominal start of each case: `reset_case` without jitter, which is
+            # The nominal start of each case is `reset_case` without jitter, which is
             # `reset_to(Scenario.nominal(...))` compiled (tests/test_train_intent_merge.py).
-            nominal_params = env_params.replace(jitter=jnp.zeros_like(env_params.jitter))
-            obs, states = jax.vmap(env.reset_case, in_axes=(0, 0, None))(
-                self._nominal_reset_keys, jnp.arange(num_cases, dtype=jnp.int32),
-                nominal_params)
-            nominal = over_episodes(params, obs, states, nominal_params,
-                                    self._nominal_step_keys)
+            count = episode_cases.shape[0]
+            per_episode = jax.tree.map(lambda x: jnp.broadcast_to(x, (count, *jnp.shape(x))),
+                                       env_params).replace(jitter=episode_jitter)
+            obs, states = jax.vmap(env.reset_case)(episode_reset_keys, episode_cases,
+                                                   per_episode)
+            episodes = over_episodes(params, obs, states, per_episode, episode_step_keys)
+            nominal = jax.tree.map(lambda x: x[:num_cases], episodes)
             if n == 0:
                 return nominal, None
-            jittered_params = env_params.replace(jitter=jnp.ones_like(env_params.jitter))
-            obs, states = jax.vmap(env.reset_case, in_axes=(0, 0, None))(
-                self._reset_keys, self._cases, jittered_params)
-            return nominal, over_episodes(params, obs, states, jittered_params,
-                                          self._step_keys)
+            return nominal, jax.tree.map(lambda x: x[num_cases:], episodes)
 
         self._run = jax.jit(jax.vmap(one_run))
         self._compiled = None
@@ -168,11 +170,13 @@ class Evaluator:
 
 def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_EPISODE_STEPS,
                        progress: Callable[[str], None] | None = None,
-                       cases: int = len(sc.CASES)) -> dict[str, Any]:
+                       cases: int = len(sc.CASES),
+                       q_values: Callable = numpy_q_values) -> dict[str, Any]:
     """(c) the nominal episodes in highway-env, greedy on its observations.
 
-    The Q-network is evaluated in numpy (`train.networks.numpy_q_values`), on the host beside
-    the simulator.
+    The Q-network is evaluated on the host beside the simulator, by `q_values(one run's
+    params, obs (obs_dim,)) -> (num_actions,)` (default `train.networks.numpy_q_values`, the
+    project's `QNetwork` in numpy; an outside learner's network passes its own).
 
     The runs share highway-env's steps. From a nominal start highway-env is deterministic (it
     draws no random number once the vehicles are placed), so runs whose greedy actions agree up
@@ -222,7 +226,7 @@ def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_
                 for r in node_runs:
                     p = policy_of_run[r]
                     if p not in greedy:
-                        greedy[p] = int(np.argmax(numpy_q_values(policies[p], node_obs)))
+                        greedy[p] = int(np.argmax(q_values(policies[p], node_obs)))
                     children.setdefault(greedy[p], []).append(r)
                 groups = list(children.items())
                 # Copies first: the last child steps the node's env itself.
@@ -332,7 +336,8 @@ def summarise(runs: Sequence[dict[str, Any]], nominal: dict, jittered: dict | No
 def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[str, Any]],
              config: EvalConfig = EvalConfig(),
              progress: Callable[[str], None] | None = None,
-             evaluator: Evaluator | None = None) -> dict[str, Any]:
+             evaluator: Evaluator | None = None,
+             reference_q_values: Callable = numpy_q_values) -> dict[str, Any]:
     """All three evaluations of R runs; a JSON-ready dict (`eval.json`).
 
     Args:
@@ -344,6 +349,7 @@ def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[st
         config: the evaluation settings.
         progress: called with a line of text now and then.
         evaluator: an `Evaluator` for `config` (e.g. compiled ahead of time); default: new.
+        reference_q_values: the host Q-function of (c) (`reference_episodes`' `q_values`).
     """
     say = progress or (lambda _: None)
     evaluator = evaluator or Evaluator(env, apply_fn, config)
@@ -359,7 +365,8 @@ def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[st
     reference = None
     if config.reference:
         start = time.perf_counter()
-        reference = reference_episodes(params, sharing, config.max_steps, say)
+        reference = reference_episodes(params, sharing, config.max_steps, say,
+                                       q_values=reference_q_values)
         timing["reference_s"] = time.perf_counter() - start
         say(f"evaluation (c) highway-env reference: {timing['reference_s']:.1f} s")
 

@@ -278,8 +278,7 @@ def run_experiment(exp: ExperimentConfig, env=None,
         "algorithm": c.algorithm,
         "runs": runs,
         "evaluation": None if exp.evaluation is None else dataclasses.asdict(exp.evaluation),
-        "derived": {"num_iterations": c.num_iterations, "num_updates_per_run": c.num_updates,
-                    "buffer_rows": c.buffer_rows, "target_every_iterations": c.target_every},
+        "derived": c.derived(),
         "devices": describe(mesh),
         "versions": {"python": platform.python_version(), "jax": jax.__version__},
         "env_source_sha256": env_source_hash(env),
@@ -324,6 +323,9 @@ def run_experiment(exp: ExperimentConfig, env=None,
             line += (f" | {'sharing' if sharing else 'no sharing'}: return {ret:6.3f}, "
                      f"crash {100 * crash:4.1f} %")
         line += f" | eps {float(metrics['epsilon'][0, -1]):.3f}"
+        if done_iterations < total:
+            left = (time.perf_counter() - train_start) / done_iterations * (total - done_iterations)
+            line += f" | training left ~{left:.0f} s"
         log(line)
 
     # The evaluation compiles in a thread while the training loop compiles here (XLA compiles
@@ -342,6 +344,7 @@ def run_experiment(exp: ExperimentConfig, env=None,
             compiled[length] = batched.compile_run(state, length, env_params)
         timing["compile_s"] = time.perf_counter() - start
         log(f"compiled in {timing['compile_s']:.1f} s")
+        log(memory_line(state, compiled[length].peak_bytes))
         train_start = time.perf_counter()
         for t0, size in chunks:
             if size not in compiled:
@@ -412,6 +415,16 @@ def run_experiment(exp: ExperimentConfig, env=None,
     log(f"done ({status}) in {timing['wall_s']:.1f} s; files in {out}/")
     return ExperimentResult(status=status, out=out, runs=runs, iterations_done=done_iterations,
                             timing=timing, evaluation=evaluation, params=params)
+
+
+def memory_line(state, peak_bytes: int | None) -> str:
+    """What the runs hold in memory: the carried state (networks, optimiser, replay, envs of
+    every run), and XLA's estimate of a chunk's peak."""
+    state_mb = sum(x.nbytes for x in jax.tree.leaves(state)) / 2**20
+    line = f"memory: {state_mb:,.0f} MB of training state (all runs)"
+    if peak_bytes:
+        line += f", {peak_bytes / 2**20:,.0f} MB at a chunk's peak (XLA's estimate)"
+    return line
 
 
 def format_summary(evaluation: dict[str, Any]) -> str:

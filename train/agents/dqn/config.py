@@ -158,6 +158,11 @@ class DQNConfig:
         return sum(self.gradient_steps for t in range(first, self.num_iterations)
                    if (t + 1) % self.train_freq == 0)
 
+    def derived(self) -> dict[str, int]:
+        """The loop's counts, for config.json."""
+        return {"num_iterations": self.num_iterations, "num_updates_per_run": self.num_updates,
+                "buffer_rows": self.buffer_rows, "target_every_iterations": self.target_every}
+
     def static_key(self) -> tuple:
         """The fields the compiled program is built from (its shapes, and `tau`, which
         `Trainer._target_update` reads at trace time); configs equal here share one program

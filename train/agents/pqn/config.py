@@ -18,6 +18,7 @@ import json
 from typing import Any
 
 LOSSES = ("mse", "huber")
+MAX_EXPLORATION_DURATION = 20  # policy steps: an episode's length at most
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +49,15 @@ class PQNConfig:
         exploration_initial_eps, exploration_final_eps: epsilon at the start and after the
             decay (linear over the first `exploration_fraction` of the iterations).
         exploration_fraction: share of the iterations over which epsilon decays.
+        exploration_spread: per-env exploration rates, Ape-X's (Horgan et al. 2018): env i
+            of n acts with epsilon^(1 + spread i / (n - 1)), so some envs keep exploring while
+            others act almost greedily (Ape-X: epsilon 0.4, spread 7); 0: every env uses
+            epsilon.
+        exploration_duration_mu: temporally-extended epsilon-greedy ("epsilon z-greedy",
+            Dabney et al. 2021): an env that explores repeats its random action for z steps,
+            z drawn from a zeta distribution P(z) ~ z^-mu on 1..`MAX_EXPLORATION_DURATION`
+            (the paper's mu = 2), ending early where the episode ends; an env acts greedily
+            only when no such random action is running. 0: plain epsilon-greedy (z = 1).
         select_every: every this many iterations (and after the last), score the greedy
             policy on `select_starts` fresh training-distribution starts per case and keep
             the best parameters so far as the run's result (SB3's `EvalCallback` with
@@ -75,6 +85,8 @@ class PQNConfig:
     exploration_initial_eps: float = 1.0
     exploration_final_eps: float = 0.05
     exploration_fraction: float = 0.3
+    exploration_spread: float = 0.0
+    exploration_duration_mu: float = 0.0
     select_every: int = 0
     select_starts: int = 8
     preset: str = "custom"
@@ -102,6 +114,11 @@ class PQNConfig:
         if not 0.0 < self.exploration_fraction <= 1.0:
             raise ValueError(f"exploration_fraction must lie in (0, 1], got "
                              f"{self.exploration_fraction}")
+        if not self.exploration_duration_mu >= 0.0:
+            raise ValueError(f"exploration_duration_mu must be >= 0, got "
+                             f"{self.exploration_duration_mu}")
+        if not self.exploration_spread >= 0.0:
+            raise ValueError(f"exploration_spread must be >= 0, got {self.exploration_spread}")
         for name in ("learning_rate", "max_grad_norm", "adam_eps"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -137,12 +154,18 @@ class PQNConfig:
         """Gradient steps per run."""
         return self.num_iterations * self.updates_per_iteration
 
+    def derived(self) -> dict[str, int]:
+        """The loop's counts, for config.json."""
+        return {"num_iterations": self.num_iterations, "num_updates_per_run": self.num_updates,
+                "env_steps_per_run": self.total_steps, "batch_size": self.batch_size,
+                "replay_transitions": self.replay_rollouts * self.rollout_steps * self.n_envs}
+
     def static_key(self) -> tuple:
         """The fields the compiled program is built from; configs equal here share one program
         (the others are traced inputs, `train.agents.pqn.train.Hyper`)."""
         return ("pqn", self.hidden_sizes, self.layer_norm, self.n_envs, self.rollout_steps,
                 self.epochs, self.minibatches, self.replay_rollouts, self.loss,
-                self.select_every, self.select_starts)
+                self.select_every, self.select_starts, self.exploration_duration_mu > 0)
 
     # ---------------------------------------------------------------- (de)serialisation
     def replace(self, **changes: Any) -> PQNConfig:

@@ -4,7 +4,9 @@ One iteration t (0-based) of the loop, with N = `config.n_envs`, T = `config.rol
 
 1. roll every env out for T steps, acting epsilon-greedily on the current Q-network
    (epsilon = linear from `exploration_initial_eps` to `exploration_final_eps` over the first
-   `exploration_fraction` of the iterations; every env flips its own coin), envs auto-reset;
+   `exploration_fraction` of the iterations; every env flips its own coin, optionally at its
+   own rate (`exploration_spread`) and repeating a random action for a random number of steps
+   (`exploration_duration_mu`)), envs auto-reset;
 2. compute the Q(lambda) targets of the T x N transitions with the same network
    (`train.agents.pqn.losses.q_lambda_targets`; only a termination stops the bootstrap);
 3. `epochs` passes over the T x N transitions, each shuffled and cut into `minibatches`
@@ -31,10 +33,11 @@ from typing import Any
 import flax.struct
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from jaxmerge import scenario as sc
-from train.agents.pqn.config import PQNConfig
+from train.agents.pqn.config import MAX_EXPLORATION_DURATION, PQNConfig
 from train.agents.pqn.losses import pqn_loss, q_lambda_targets
 from train.batched import BatchedTrainer, as_key, constrain_env, default_env
 from train.networks import QNetwork, init_params, make_q_network
@@ -59,6 +62,8 @@ class PQNState:
         replay: the last `replay_rollouts` rollouts' {"obs" (S, obs_dim), "action" (S,),
             "target" (S,), "valid" (S,) bool}, S = replay_rollouts x rollout_steps x n_envs,
             rollout k in rows [k T N, (k + 1) T N).
+        explore_action, explore_left: (n_envs,) int32, each env's running random action and
+            the steps it has left (0: acting greedily; `exploration_duration_mu`).
     """
 
     params: Any
@@ -73,6 +78,8 @@ class PQNState:
     best_params: Any
     best_score: jax.Array
     replay: Any
+    explore_action: jax.Array
+    explore_left: jax.Array
 
     @property
     def result_params(self):
@@ -94,13 +101,14 @@ class Hyper:
     exploration_initial_eps: jax.Array
     exploration_final_eps: jax.Array
     exploration_fraction: jax.Array
+    exploration_spread: jax.Array
     num_iterations: jax.Array  # () int32
 
     @classmethod
     def of(cls, config: PQNConfig) -> Hyper:
         floats = ("learning_rate", "learning_rate_final", "max_grad_norm", "adam_eps", "gamma",
                   "lam", "exploration_initial_eps", "exploration_final_eps",
-                  "exploration_fraction")
+                  "exploration_fraction", "exploration_spread")
         return cls(**{name: jnp.asarray(getattr(config, name), jnp.float32) for name in floats},
                    num_iterations=jnp.asarray(config.num_iterations, jnp.int32))
 
@@ -159,6 +167,8 @@ class Trainer:
             best_params=params,
             best_score=jnp.full((), -jnp.inf, jnp.float32),
             replay=self._empty_replay(),
+            explore_action=jnp.zeros((c.n_envs,), jnp.int32),
+            explore_left=jnp.zeros((c.n_envs,), jnp.int32),
         )
 
     def _empty_replay(self):
@@ -184,24 +194,40 @@ class Trainer:
         return hyper.learning_rate + progress * (hyper.learning_rate_final - hyper.learning_rate)
 
     # ------------------------------------------------------------------ pieces
+    def env_epsilons(self, epsilon: jax.Array, hyper: Hyper) -> jax.Array:
+        """(n_envs,) each env's exploration rate: epsilon^(1 + spread i / (n - 1))."""
+        n = self.config.n_envs
+        rank = jnp.arange(n, dtype=jnp.float32) / max(n - 1, 1)
+        return epsilon ** (1.0 + hyper.exploration_spread * rank)
+
     def _rollout(self, state: PQNState, t: jax.Array, env_params, epsilon: jax.Array):
-        """T steps of every env. Returns (obs, env_state) after it and the (T, N) rollout."""
+        """T steps of every env; `epsilon` is (n_envs,), each env's rate. Returns the state
+        after them (envs, observations, running random actions) and the (T, N) rollout."""
         c, env = self.config, self.env
         explore_key = jax.random.fold_in(state.explore_key, t)
         env_key = jax.random.fold_in(state.env_key, t)
 
         def one(carry, k):
-            obs, env_state = carry
-            coin_key, action_key = jax.random.split(jax.random.fold_in(explore_key, k))
+            obs, env_state, explore_action, explore_left = carry
+            coin_key, action_key, duration_key = jax.random.split(
+                jax.random.fold_in(explore_key, k), 3)
             greedy = jnp.argmax(self.apply(state.params, obs), axis=-1).astype(jnp.int32)
             random_action = jax.random.randint(action_key, (c.n_envs,), 0, env.num_actions,
                                                jnp.int32)
-            explore = jax.random.uniform(coin_key, (c.n_envs,)) < epsilon
-            action = jnp.where(explore, random_action, greedy)
+            start = (explore_left == 0) & (jax.random.uniform(coin_key, (c.n_envs,)) < epsilon)
+            if c.exploration_duration_mu > 0:
+                explore_action = jnp.where(start, random_action, explore_action)
+                explore_left = jnp.where(start, self._durations(duration_key), explore_left)
+                exploring = explore_left > 0
+                action = jnp.where(exploring, explore_action, greedy)
+            else:
+                action = jnp.where(start, random_action, greedy)
             step_keys = jax.random.split(jax.random.fold_in(env_key, k), c.n_envs)
             next_obs, env_state, reward, terminated, truncated, info = jax.vmap(
                 env.step, in_axes=(0, 0, 0, None))(step_keys, env_state, action, env_params)
             done = terminated | truncated
+            # A running random action ends with its duration or its episode.
+            explore_left = jnp.where(done, 0, jnp.maximum(explore_left - 1, 0))
             next_obs = constrain_env(self.mesh, next_obs.astype(jnp.float32))
             env_state = constrain_env(self.mesh, env_state)
             # The state after the step: a finished episode's last observation (bootstrapped
@@ -212,11 +238,21 @@ class Trainer:
                     **{name: jnp.where(done, info[name], 0).astype(jnp.float32)
                        for name in ("episode_return", "episode_length", "episode_crashed",
                                     "episode_merged") if name in info}}
-            return (next_obs, env_state), step
+            return (next_obs, env_state, explore_action, explore_left), step
 
-        (obs, env_state), rollout = jax.lax.scan(one, (state.obs, state.env_state),
-                                                 jnp.arange(c.rollout_steps))
-        return obs, env_state, rollout
+        (obs, env_state, explore_action, explore_left), rollout = jax.lax.scan(
+            one, (state.obs, state.env_state, state.explore_action, state.explore_left),
+            jnp.arange(c.rollout_steps))
+        return state.replace(obs=obs, env_state=env_state, explore_action=explore_action,
+                             explore_left=explore_left), rollout
+
+    def _durations(self, key: jax.Array) -> jax.Array:
+        """(n_envs,) int32 durations z of new random actions, P(z) ~ z^-mu on 1..K."""
+        mu = self.config.exploration_duration_mu
+        durations = np.arange(1, MAX_EXPLORATION_DURATION + 1)
+        log_p = jnp.asarray(-mu * np.log(durations), jnp.float32)
+        return 1 + jax.random.categorical(key, log_p, shape=(self.config.n_envs,)).astype(
+            jnp.int32)
 
     def _store(self, replay, rollout, targets: jax.Array, t: jax.Array):
         """Write iteration t's rollout (and its targets) over the oldest one kept."""
@@ -300,12 +336,11 @@ class Trainer:
         env_params = self.env_params if env_params is None else env_params
         h = self.hyper if hyper is None else hyper
         epsilon = self.epsilon(t, h)
-        obs, env_state, rollout = self._rollout(state, t, env_params, epsilon)
+        state, rollout = self._rollout(state, t, env_params, self.env_epsilons(epsilon, h))
         next_value = jnp.max(self.apply(state.params, rollout["after"]), axis=-1)
         targets = q_lambda_targets(rollout["reward"], rollout["terminated"], rollout["done"],
                                    next_value, h.gamma, h.lam)
-        state = state.replace(obs=obs, env_state=env_state,
-                              replay=self._store(state.replay, rollout, targets, t))
+        state = state.replace(replay=self._store(state.replay, rollout, targets, t))
         state, (loss, q_mean) = self._update(state, t, h)
         if self.config.select_every:
             state, select_score = self._select(state, t, env_params, h)
