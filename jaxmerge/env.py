@@ -214,9 +214,17 @@ class IntentMerge:
         info); `info` adds `final_obs` and the finished episode's `episode_return`,
         `episode_sender_return` (AV 2's), `episode_length`, `episode_crashed`,
         `episode_merged` (valid where done)."""
-        obs, next_state, reward, terminated, truncated, info = self.transition(state, action)
+        return self.auto_reset(self.transition(state, action), self.reset(key, params))
+
+    @staticmethod
+    def auto_reset(transition, reset):
+        """gymnax's auto-reset: `transition`'s outputs where the episode goes on, `reset`'s
+        (obs, state) where it ended; `info` gains the finished episode's last observation and
+        totals. `step` is `auto_reset(transition(state, action), reset(key, params))`; an env
+        that starts its episodes otherwise (e.g. with a chosen intent) passes its own reset."""
+        obs, next_state, reward, terminated, truncated, info = transition
+        reset_obs, reset_state = reset
         done = terminated | truncated
-        reset_obs, reset_state = self.reset(key, params)
         info = dict(info, final_obs=obs, done=done,
                     episode_return=next_state.episode_return,
                     episode_sender_return=next_state.sender_return,

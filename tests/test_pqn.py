@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from test_train_toy_env import LENGTH, ChainEnv
 
+from train import agents
+from train.agents.dqn.config import DQNConfig
 from train.agents.pqn.config import PQNConfig
 from train.agents.pqn.losses import q_lambda_targets
 from train.agents.pqn.train import Hyper, Trainer, make_train
@@ -19,7 +21,6 @@ from train.evaluation import greedy_episode
 CONFIG = PQNConfig(hidden_sizes=(32, 32), n_envs=8, rollout_steps=4, num_iterations=120,
                    epochs=2, minibatches=2, learning_rate=3e-3, learning_rate_final=0.0,
                    lam=0.7, exploration_fraction=0.3, select_every=20, select_starts=2)
-CHUNK = 40
 
 
 @pytest.fixture(scope="module")
@@ -46,18 +47,21 @@ def run_slice(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
-def lambda_returns_by_loop(reward, terminated, truncated, next_value, gamma, lam):
+def lambda_returns_by_loop(reward, terminated, truncated, next_value, gamma, lam,
+                           next_greedy=None):
     """The Q(lambda) return from its definition, per env: a lambda-weighted mixture of n-step
     returns inside each episode's part of the rollout, bootstrapped with max Q of the next
-    state, with the rollout's end and a truncation bootstrapping fully."""
+    state, with the rollout's end and a truncation bootstrapping fully (and, Watkins's, an
+    exploratory next action)."""
     steps, envs = reward.shape
     out = np.zeros((steps, envs))
     for e in range(envs):
         later = 0.0
         for t in reversed(range(steps)):
+            cut = next_greedy is not None and not next_greedy[t, e]
             if terminated[t, e]:
                 g = reward[t, e]
-            elif truncated[t, e] or t == steps - 1:
+            elif truncated[t, e] or t == steps - 1 or cut:
                 g = reward[t, e] + gamma * next_value[t, e]
             else:
                 g = reward[t, e] + gamma * ((1 - lam) * next_value[t, e] + lam * later)
@@ -78,6 +82,22 @@ def test_q_lambda_targets_follow_their_definition(lam):
                            jnp.asarray(terminated | truncated), jnp.asarray(next_value),
                            jnp.float32(0.95), jnp.float32(lam))
     want = lambda_returns_by_loop(reward, terminated, truncated, next_value, 0.95, lam)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
+
+
+def test_watkins_trace_is_cut_after_exploratory_actions():
+    rng = np.random.default_rng(1)
+    steps, envs = 6, 4
+    reward = rng.normal(size=(steps, envs)).astype(np.float32)
+    next_value = rng.normal(size=(steps, envs)).astype(np.float32)
+    terminated = rng.random((steps, envs)) < 0.1
+    truncated = np.zeros_like(terminated)
+    next_greedy = rng.random((steps, envs)) < 0.6
+    got = q_lambda_targets(jnp.asarray(reward), jnp.asarray(terminated),
+                           jnp.asarray(terminated), jnp.asarray(next_value), jnp.float32(0.95),
+                           jnp.float32(0.8), jnp.asarray(next_greedy))
+    want = lambda_returns_by_loop(reward, terminated, truncated, next_value, 0.95, 0.8,
+                                  next_greedy)
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
 
 
@@ -109,23 +129,27 @@ def test_different_seeds_different_results(trained):
     assert not np.array_equal(metrics["return_sum"][0], metrics["return_sum"][2])
 
 
-def test_chunked_run_matches_one_call(env, trained):
-    _, keys, state, metrics = trained
-    trainer = Trainer(CONFIG, env)
-    batched = trainer.batched()
-    params = stack_trees([env.default_params] * 3)
+def test_chunked_run_matches_one_call(env):
+    """The CLI's chunks of the scan (`t0` traced) give the one-call run: the same keys, so the
+    same episodes; the floats of two XLA programs agree to rounding (a short run: Adam's
+    normalised steps let rounding-level differences on near-zero gradients grow to about one
+    step per update, so over the preset-sized run above they reach ~1e-3)."""
+    config = CONFIG.replace(num_iterations=8, select_every=4)
+    keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
+    state, metrics = jax.device_get(jax.jit(jax.vmap(make_train(config, env)))(keys))
+    batched = Trainer(config, env).batched()
+    params = stack_trees([env.default_params] * 2)
     chunked = batched.init(keys, params)
     parts = []
-    for t0 in range(0, CONFIG.num_iterations, CHUNK):
-        chunked, m = batched.run(chunked, t0, CHUNK, params)
+    for t0 in range(0, config.num_iterations, 4):
+        chunked, m = batched.run(chunked, t0, 4, params)
         parts.append(jax.device_get(m))
     joined = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
-    # Two XLA programs: the episodes (integers) are equal, floats agree to rounding.
     np.testing.assert_array_equal(joined["episodes"], metrics["episodes"])
     np.testing.assert_array_equal(joined["crashes"], metrics["crashes"])
     for a, b in zip(jax.tree.leaves(jax.device_get(chunked.params)),
                     jax.tree.leaves(state.params), strict=True):
-        np.testing.assert_allclose(a, b, atol=1e-4)
+        np.testing.assert_allclose(a, b, atol=1e-5)
 
 
 def test_schedules_and_update_count(env, trained):
@@ -203,3 +227,32 @@ def test_config_round_trips_through_its_dict():
     assert PQNConfig.from_dict(CONFIG.to_dict()) == CONFIG
     with pytest.raises(ValueError, match="not a PQN config"):
         PQNConfig.from_dict({**CONFIG.to_dict(), "algorithm": "dqn"})
+
+
+def test_presets_at_the_two_measured_scales():
+    small, large = agents.preset("pqn", 64), agents.preset("pqn", 4096)
+    assert (small.rollout_steps, small.num_iterations, small.batch_size, small.num_updates,
+            small.total_steps) == (4, 160, 256, 2560, 40_960)
+    assert (large.rollout_steps, large.num_iterations, large.batch_size, large.num_updates,
+            large.total_steps) == (1, 100, 512, 3200, 409_600)
+    assert agents.preset("pqn").n_envs == 64
+    assert isinstance(agents.preset("fast", 16), DQNConfig)
+    assert agents.preset("paper") == DQNConfig(preset="paper")  # the paper preset, unchanged
+    with pytest.raises(ValueError, match="unknown preset"):
+        agents.preset("rainbow")
+
+
+def test_total_steps_round_up_to_whole_iterations():
+    config = agents.with_total_steps(agents.preset("pqn", 64), 1000)
+    assert config.num_iterations == 4 and config.total_steps == 1024
+    assert config.preset == "pqn"
+    dqn = agents.with_total_steps(agents.preset("fast", 16), 1000)
+    assert dqn.total_steps == 1000 and dqn.preset == "fast"
+
+
+def test_configs_load_by_their_algorithm():
+    for config in (agents.preset("pqn", 64), agents.preset("paper")):
+        assert agents.config_from_dict(config.to_dict()) == config
+    legacy = agents.preset("paper").to_dict()
+    del legacy["algorithm"]  # config files written before PQN
+    assert agents.config_from_dict(legacy) == agents.preset("paper")

@@ -87,3 +87,33 @@ def test_shared_episodes_are_each_runs_own(runs, max_steps):
         parted = np.flatnonzero(actions[0] != actions[2])
         assert parted.size and parted[0] >= 3, parted
 
+
+
+def test_reference_runs_are_each_scenarios_first_seeds():
+    from train.evaluation import reference_runs
+
+    runs = [{"run": i, "seed": seed, "sharing": sharing}
+            for i, (sharing, seed) in enumerate((sh, s) for sh in (True, False)
+                                                for s in (7, 3, 5))]
+    assert reference_runs(runs, None) == list(range(6))
+    assert reference_runs(runs, 2) == [1, 2, 4, 5]  # seeds 3 and 5 of each scenario
+    assert reference_runs(runs, 10) == list(range(6))
+
+
+def test_summary_compares_the_checked_runs_only():
+    from train.evaluation import summarise
+
+    runs = [{"seed": s, "sharing": sh} for sh in (True, False) for s in (0, 1)]
+    nominal = {"return": np.arange(40, dtype=float).reshape(4, 10),
+               "crashed": np.zeros((4, 10), bool), "merged": np.ones((4, 10), bool),
+               "actions": np.zeros((4, 10, 3), int)}
+    checked = [0, 2]  # seed 0 of each scenario
+    reference = {"runs": checked, "return": nominal["return"][checked] - 0.5,
+                 "crashed": np.zeros((2, 10), bool), "actions": np.zeros((2, 10, 3), int)}
+    summary = summarise(runs, nominal, None, reference)
+    for scenario, run in (("sharing", 0), ("no_sharing", 2)):
+        row = summary[scenario][3]
+        assert row["seeds"] == 2 and row["reference_seeds"] == 1
+        assert row["reference_return_mean"] == nominal["return"][run, 3] - 0.5
+        assert row["jax_minus_reference_max_abs"] == 0.5
+        assert row["nominal_return_mean"] == nominal["return"][[run, run + 1], 3].mean()

@@ -1,6 +1,7 @@
-"""End to end on the real JAX env (`jaxmerge.IntentMerge`): `python -m train.dqn` on a small
-budget learns measurably and writes files that load back; the evaluation's nominal starts are
-the `Scenario.nominal` starts; Table 1 is built from its output.
+"""End to end on the real JAX env (`jaxmerge.IntentMerge`): `python -m train.dqn` (PQN, the
+default learner) on a small budget learns measurably and writes files that load back; the
+evaluation's nominal starts are the `Scenario.nominal` starts; Table 1 is built from its
+output; bad input gives a one-line error.
 
 One CLI run (module fixture) serves every test here; the budget is small so that CI stays
 within its time (compiling the env's step dominates).
@@ -20,22 +21,22 @@ import pytest
 
 import jaxmerge
 from jaxmerge import scenario as sc
-from train import dqn
+from train import agents, dqn
 from train import reproduce as rep
 from train.agents.dqn.config import DQNConfig
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.evaluation import nominal_starts, reference_episodes
 
-N_ENVS = 16
-ITERATIONS = 1000
+N_ENVS = 16  # PQN's preset at 16 envs: rollouts of 16 steps (256 transitions per iteration)
+ITERATIONS = 40
 
 
 @pytest.fixture(scope="module")
 def cli_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("dqn")
-    code = dqn.main(["--n-envs", str(N_ENVS), "--total-steps", str(N_ENVS * ITERATIONS),
+    code = dqn.main(["--n-envs", str(N_ENVS), "--total-steps", str(256 * ITERATIONS),
                      "--seeds", "1", "--sharing", "both", "--out", str(out),
-                     "--eval-starts", "8", "--progress-reports", "4"])
+                     "--eval-starts", "8", "--progress-reports", "4", "--no-compile-cache"])
     return code, out
 
 
@@ -46,14 +47,15 @@ def test_cli_writes_every_file(cli_run):
                  "learning_curves.png", "run.json"):
         assert (out / name).stat().st_size > 0, name
     config = json.loads((out / "config.json").read_text())
-    assert config["dqn"]["preset"] == "fast" and config["dqn"]["n_envs"] == N_ENVS
+    assert config["dqn"]["preset"] == "pqn" and config["dqn"]["n_envs"] == N_ENVS
+    assert config["algorithm"] == "pqn"
     assert [r["sharing"] for r in config["runs"]] == [True, False]
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
 
 
 def test_training_learns_measurably(cli_run):
-    """The last fifth of training episodes (epsilon 0.05) beat the random warm-up's by a margin,
-    in both scenarios, and crash less."""
+    """The last fifth of training episodes (epsilon 0.05) beat the first tenth's (epsilon near
+    1) by a margin, in both scenarios, and crash less."""
     _, out = cli_run
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     for run in ("0", "1"):
@@ -90,13 +92,15 @@ def test_eval_json_and_reference_agree(cli_run):
 
 def test_checkpoint_loads_back_and_refuses_another_config(cli_run):
     _, out = cli_run
-    config = DQNConfig.from_dict(json.loads((out / "config.json").read_text())["dqn"])
+    config = agents.config_from_dict(json.loads((out / "config.json").read_text())["dqn"])
     ck = load_checkpoint(out / "checkpoint.msgpack", config=config, obs_dim=sc.OBS_DIM,
                          num_actions=len(sc.ACTIONS))
     assert [r["sharing"] for r in ck.runs] == [True, False]
     assert jax.tree.leaves(ck.params)[0].shape[0] == 2
     with pytest.raises(CheckpointError, match="hidden_sizes"):
         load_checkpoint(out / "checkpoint.msgpack", config=config.replace(hidden_sizes=(64,)))
+    with pytest.raises(CheckpointError, match="holds PQN policies, expected DQN"):
+        load_checkpoint(out / "checkpoint.msgpack", config=DQNConfig())
     # The loaded parameters replay the evaluation's highway-env episodes of the first cases.
     evaluation = json.loads((out / "eval.json").read_text())
     replay = reference_episodes(ck.params, [r["sharing"] for r in ck.runs], cases=2)
@@ -132,6 +136,20 @@ def test_table1_from_the_cli_evaluation(cli_run, tmp_path):
     assert verdict["sharing_crash_free_all"] == all(r["sharing_crash_pct"] == 0 for r in rows)
     rep.write_csv(tmp_path / "t.csv", rows)
     assert len(list(csv.DictReader((tmp_path / "t.csv").open()))) == 10
+
+
+@pytest.mark.parametrize("module, args, message", [
+    ("train.dqn", ["--seeds", "0"], "--seeds takes a count"),
+    ("train.reproduce", ["--seeds", "0"], "--seeds takes a count"),
+    ("train.dqn", ["--out", "/proc/jaxmerge-test"], "cannot write to --out"),
+    ("train.dqn", ["--n-envs", "0"], "must be >= 1"),
+])
+def test_bad_input_is_a_one_line_error(module, args, message):
+    proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].count("error") == 1
 
 
 def test_help_lists_the_options():

@@ -70,7 +70,14 @@ def check_writable(out: Path) -> None:
         raise OSError(f"cannot write to --out {out}: {error.strerror or error}") from None
 
 
-def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str) -> None:
+def _count_or_all(text: str) -> int | None:
+    if text.strip().lower() == "all":
+        return None
+    return _positive(text)
+
+
+def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
+                         reference_seeds: int | None = None) -> None:
     """The arguments `train.dqn` and `train.reproduce` share."""
     parser.add_argument("--preset", choices=agents.PRESETS, default="pqn",
                         help="the learner: 'pqn' (PQN: Q(lambda) over short rollouts of many "
@@ -90,6 +97,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str) ->
                         help="jittered starts per case and run in the evaluation (0: none)")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the evaluation in the highway-env reference simulator")
+    parser.add_argument("--reference-seeds", type=_count_or_all, default=reference_seeds,
+                        help="cross-check in highway-env the runs of each scenario's first N "
+                             "seeds ('all': every run; ~2 s per run on this CPU)")
     parser.add_argument("--compile-cache", type=Path, default=compile_cache.default_directory(),
                         help="the folder of JAX's persistent compilation cache (a repeated "
                              "command compiles in seconds); $" + compile_cache.ENV_VAR
@@ -147,7 +157,8 @@ def experiment_from_args(args: argparse.Namespace) -> ExperimentConfig:
     config = config_from_args(args)
     out = args.out or Path("runs") / f"{config.preset}-{time.strftime('%Y%m%d-%H%M%S')}"
     evaluation = None if args.no_eval else EvalConfig(num_starts=args.eval_starts,
-                                                      reference=not args.no_reference)
+                                                      reference=not args.no_reference,
+                                                      reference_seeds=args.reference_seeds)
     return ExperimentConfig(dqn=config, seeds=args.seeds, sharing=SHARING_CHOICES[args.sharing],
                             out=out, evaluation=evaluation,
                             progress_reports=args.progress_reports)

@@ -9,7 +9,8 @@ Three evaluations of the same policies (every run: a seed in a scenario):
     every run (common random numbers); per run and case the mean reward and the share of
     episodes that crash; summarised over seeds.
 (c) `reference`: the nominal episodes again in the highway-env reference simulator
-    (`jaxmerge.reference.IntentMergeEnv`), the real simulator, with the greedy policy applied
+    (`jaxmerge.reference.IntentMergeEnv`; every run, or each scenario's first
+    `reference_seeds` seeds), the real simulator, with the greedy policy applied
     to its observations (the same observation function in both), and per case the difference
     between the two simulators' rewards.
 
@@ -42,44 +43,56 @@ class EvalConfig:
     """Attributes:
         num_starts: jittered starts per case and run in (b).
         reference: run (c) on highway-env.
+        reference_seeds: run (c) for the runs of the first this many seeds (in increasing
+            order) of each scenario; None: every run. highway-env steps ~20 ms each, so (c)
+            costs ~2 s per run whose policy acts unlike the others' (40 runs: ~90 s).
         seed: seed of the jittered starts and the env step keys (apart from training's).
         max_steps: policy steps per episode at most (the env truncates there).
     """
 
     num_starts: int = 100
     reference: bool = True
+    reference_seeds: int | None = None
     seed: int = 20230
     max_steps: int = sc.MAX_EPISODE_STEPS
 
 
 def greedy_episode(env, apply_fn: Callable, params, obs, state, env_params, key,
-                   max_steps: int) -> dict[str, jax.Array]:
+                   max_steps: int, sender: bool = False) -> dict[str, jax.Array]:
     """One greedy episode from (obs, state) in the JAX env (unbatched; vmap it).
 
     Returns:
         {"return": () float, "length": () int32, "crashed": () bool, "merged": () bool,
-         "actions": (max_steps,) int32, -1 after the episode's end}.
+         "actions": (max_steps,) int32, -1 after the episode's end}; with `sender`, also AV 2's
+        "sender_return" () float (the sum of `info["sender_reward"]`) and "sender_crashed"
+        () bool (`info["av2_crashed"]` at any step of the episode).
     """
 
     def body(carry, step_key):
-        obs, state, alive, ret, length, crashed, merged = carry
+        obs, state, alive, totals = carry
         action = jnp.argmax(apply_fn(params, obs), axis=-1).astype(jnp.int32)
         next_obs, next_state, reward, terminated, truncated, info = env.step(
             step_key, state, action, env_params)
         done = terminated | truncated
-        ret = ret + jnp.where(alive, reward, 0.0)
-        length = length + alive.astype(jnp.int32)
-        crashed = crashed | (alive & info["crashed"])
-        merged = merged | (alive & done & info["episode_merged"])
+        totals = dict(totals, **{
+            "return": totals["return"] + jnp.where(alive, reward, 0.0),
+            "length": totals["length"] + alive.astype(jnp.int32),
+            "crashed": totals["crashed"] | (alive & info["crashed"]),
+            "merged": totals["merged"] | (alive & done & info["episode_merged"])})
+        if sender:
+            totals["sender_return"] = totals["sender_return"] + jnp.where(
+                alive, info["sender_reward"], 0.0)
+            totals["sender_crashed"] = totals["sender_crashed"] | (alive & info["av2_crashed"])
         recorded = jnp.where(alive, action, -1)
-        return (next_obs, next_state, alive & ~done, ret, length, crashed, merged), recorded
+        return (next_obs, next_state, alive & ~done, totals), recorded
 
-    init = (obs, state, jnp.asarray(True), jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32),
-            jnp.asarray(False), jnp.asarray(False))
-    (_, _, _, ret, length, crashed, merged), actions = jax.lax.scan(
-        body, init, jax.random.split(key, max_steps))
-    return {"return": ret, "length": length, "crashed": crashed, "merged": merged,
-            "actions": actions}
+    totals = {"return": jnp.zeros((), jnp.float32), "length": jnp.zeros((), jnp.int32),
+              "crashed": jnp.asarray(False), "merged": jnp.asarray(False)}
+    if sender:
+        totals.update(sender_return=jnp.zeros((), jnp.float32), sender_crashed=jnp.asarray(False))
+    (_, _, _, totals), actions = jax.lax.scan(
+        body, (obs, state, jnp.asarray(True), totals), jax.random.split(key, max_steps))
+    return {**totals, "actions": actions}
 
 
 def _stack(trees):
@@ -314,16 +327,21 @@ def summarise(runs: Sequence[dict[str, Any]], nominal: dict, jittered: dict | No
                     "jittered_episode_crash_rate_max_seed": float(np.max(crash_per_run)),
                     "jittered_seed_crash_rate": float(np.mean(crash_per_run > 0)),
                 })
-            if reference is not None:
-                ref = reference["return"][mask, c]
-                diff = nominal["return"][mask, c] - ref
-                same = np.all(nominal["actions"][mask, c] == reference["actions"][mask, c],
-                              axis=-1)
+            checked = None if reference is None else np.asarray(reference["runs"])
+            if checked is not None and mask[checked].any():
+                ref_mask = mask[checked]
+                ref = np.asarray(reference["return"])[ref_mask, c]
+                ours = nominal["return"][checked][ref_mask, c]
+                diff = ours - ref
+                same = np.all(nominal["actions"][checked][ref_mask, c]
+                              == np.asarray(reference["actions"])[ref_mask, c], axis=-1)
                 r_mean, r_se = mean_se(ref)
                 row.update({
+                    "reference_seeds": int(ref_mask.sum()),
                     "reference_return_mean": float(r_mean),
                     "reference_return_se": float(r_se),
-                    "reference_crash_rate": float(np.mean(reference["crashed"][mask, c])),
+                    "reference_crash_rate": float(np.mean(
+                        np.asarray(reference["crashed"])[ref_mask, c])),
                     "jax_minus_reference_mean": float(np.mean(diff)),
                     "jax_minus_reference_max_abs": float(np.max(np.abs(diff))),
                     "same_actions_share": float(np.mean(same)),
@@ -331,6 +349,19 @@ def summarise(runs: Sequence[dict[str, Any]], nominal: dict, jittered: dict | No
             rows.append(row)
         summary[name] = rows
     return summary
+
+
+def reference_runs(runs: Sequence[dict[str, Any]], seeds: int | None) -> list[int]:
+    """Indices of the runs (c) checks: every run, or those of each scenario's first `seeds`
+    seeds in increasing order."""
+    if seeds is None:
+        return list(range(len(runs)))
+    chosen = []
+    for sharing in sorted({bool(run["sharing"]) for run in runs}, reverse=True):
+        scenario = [i for i, run in enumerate(runs) if bool(run["sharing"]) == sharing]
+        first = sorted({runs[i]["seed"] for i in scenario})[:seeds]
+        chosen += [i for i in scenario if runs[i]["seed"] in first]
+    return sorted(chosen)
 
 
 def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[str, Any]],
@@ -365,10 +396,14 @@ def evaluate(env, apply_fn: Callable, params, env_params, runs: Sequence[dict[st
     reference = None
     if config.reference:
         start = time.perf_counter()
-        reference = reference_episodes(params, sharing, config.max_steps, say,
+        checked = reference_runs(runs, config.reference_seeds)
+        reference = reference_episodes(jax.tree.map(lambda x: np.asarray(x)[checked], params),
+                                       [sharing[i] for i in checked], config.max_steps, say,
                                        q_values=reference_q_values)
+        reference["runs"] = checked
         timing["reference_s"] = time.perf_counter() - start
-        say(f"evaluation (c) highway-env reference: {timing['reference_s']:.1f} s")
+        say(f"evaluation (c) highway-env reference ({len(checked)} of {len(runs)} runs): "
+            f"{timing['reference_s']:.1f} s")
 
     def listify(d):
         return None if d is None else {k: np.asarray(v).tolist() for k, v in d.items()}

@@ -61,6 +61,7 @@ INTENT_TEX = {"IDLE": "IDLE", "LANE_LEFT": "LANE_LEFT", "FASTER": "FASTER", "SLO
 
 
 DEFAULT_SEEDS = "20"  # seeds per scenario
+DEFAULT_REFERENCE_SEEDS = 5  # highway-env cross-checks the paper's number of seeds per scenario
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "table1.md / .csv / .png and summary.json (confidence intervals over "
                     "seeds, the sharing effect per case) beside the paper's numbers.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_common_arguments(parser, seeds_default=DEFAULT_SEEDS)
+    add_common_arguments(parser, seeds_default=DEFAULT_SEEDS,
+                         reference_seeds=DEFAULT_REFERENCE_SEEDS)
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
     parser.add_argument("--from-run", type=Path, default=None,
                         help="no training: build the tables from a finished experiment folder "
@@ -170,7 +172,7 @@ def table_rows(evaluation: dict[str, Any], n_resamples: int = stats.N_RESAMPLES,
         for scenario, ours in (("sharing", ours_on), ("no_sharing", ours_off)):
             for key in ("jittered_return_mean", "jittered_return_se",
                         "jittered_episode_crash_rate", "reference_return_mean",
-                        "jax_minus_reference_max_abs"):
+                        "jax_minus_reference_max_abs", "reference_seeds"):
                 if key in ours:
                     row[f"{scenario}_{key}"] = ours[key]
         rows.append(row)
@@ -454,6 +456,14 @@ def beyond_table(rows: list[dict[str, Any]]) -> str:
             line += (f" {r['sharing_reference_return_mean']:.3f} | "
                      f"{r['no_sharing_reference_return_mean']:.3f} | {diff:.2e} |")
         lines.append(line)
+    lines += ["", "Jittered: `--eval-starts` starts per case and seed, the same for every seed; "
+                  "episode crash % over all of them."]
+    if has_ref:
+        lines[-1] += (f" highway-env: the nominal episodes of the runs of each scenario's first "
+                      f"{rows[0].get('sharing_reference_seeds', '?')} seeds "
+                      "(`--reference-seeds`), greedy on highway-env's own observations; "
+                      "max abs JAX - HE: the largest difference of a run's return between "
+                      "the two simulators.")
     return "\n".join(lines)
 
 
@@ -536,7 +546,8 @@ def main(argv: list[str] | None = None) -> int:
         exp = ExperimentConfig(dqn=config, seeds=args.seeds, sharing=(True, False),
                                out=out / "training",
                                evaluation=EvalConfig(num_starts=args.eval_starts,
-                                                     reference=not args.no_reference))
+                                                     reference=not args.no_reference,
+                                                     reference_seeds=args.reference_seeds))
         result = run_experiment(exp, log=lambda line: print(line, flush=True))
         if result.evaluation is None:
             print("no evaluation (interrupted): no table written", file=sys.stderr)

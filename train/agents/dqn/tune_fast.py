@@ -11,7 +11,8 @@ vmapped run) and evaluated the same way (nominal and jittered starts, JAX env); 
   and the number of (seed, case) pairs that crash, per scenario;
 - jittered: mean reward and mean per-episode crash rate over cases and seeds, per scenario.
 
-    python -m train.agents.dqn.tune_fast --out train/results/tuning --baseline runs/paper/eval.json
+    python -m train.agents.dqn.tune_fast --out train/results/fast/tuning
+        --baseline runs/paper/eval.json    # (one command)
     python -m train.agents.dqn.tune_fast --only B256-G2-T4     # one candidate
     python -m train.agents.dqn.tune_fast --only E4096 --seeds 1  # main job's candidates, seed 0
 """
@@ -169,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m train.agents.dqn.tune_fast",
                                      description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("train/results/tuning"))
+    parser.add_argument("--out", type=Path, default=Path("train/results/fast/tuning"))
     parser.add_argument("--baseline", type=Path, default=None,
                         help="eval.json of the paper preset's 10 runs")
     parser.add_argument("--only", default=None, help="run the candidates whose name contains it")

@@ -18,6 +18,7 @@ import json
 from typing import Any
 
 LOSSES = ("mse", "huber")
+TRACES = ("peng", "watkins")
 MAX_EXPLORATION_DURATION = 20  # policy steps: an episode's length at most
 
 
@@ -45,6 +46,8 @@ class PQNConfig:
         gamma: discount factor (the paper's 0.95).
         lam: the Q(lambda) trace parameter: 0 gives one-step Q-learning targets, 1 the
             rollout's Monte-Carlo returns bootstrapped at its end.
+        trace: "peng" (PQN's Q(lambda): the returns follow the behaviour policy) or "watkins"
+            (the trace is cut after an exploratory action: greedy-policy returns).
         loss: "mse" (PQN's 0.5 (Q - G)^2) or "huber" (delta 1, as SB3's DQN).
         exploration_initial_eps, exploration_final_eps: epsilon at the start and after the
             decay (linear over the first `exploration_fraction` of the iterations).
@@ -67,28 +70,29 @@ class PQNConfig:
         preset: the preset this config was made from (informative; "custom" otherwise).
     """
 
-    hidden_sizes: tuple[int, ...] = (256, 256)
+    hidden_sizes: tuple[int, ...] = (128, 128)
     layer_norm: bool = True
-    n_envs: int = 256
+    n_envs: int = 64
     rollout_steps: int = 4
-    num_iterations: int = 100
+    num_iterations: int = 160
     epochs: int = 2
-    minibatches: int = 4
-    replay_rollouts: int = 1
+    minibatches: int = 1
+    replay_rollouts: int = 8
     learning_rate: float = 1e-3
-    learning_rate_final: float = 1e-3
+    learning_rate_final: float = 0.0
     max_grad_norm: float = 10.0
     adam_eps: float = 1e-8
     gamma: float = 0.95
     lam: float = 0.65
+    trace: str = "peng"
     loss: str = "mse"
     exploration_initial_eps: float = 1.0
     exploration_final_eps: float = 0.05
     exploration_fraction: float = 0.3
     exploration_spread: float = 0.0
-    exploration_duration_mu: float = 0.0
+    exploration_duration_mu: float = 1.5
     select_every: int = 0
-    select_starts: int = 8
+    select_starts: int = 4
     preset: str = "custom"
 
     def __post_init__(self):
@@ -106,6 +110,8 @@ class PQNConfig:
         if (self.rollout_steps * self.n_envs) % self.minibatches:
             raise ValueError(f"minibatches ({self.minibatches}) must divide rollout_steps x "
                              f"n_envs ({self.rollout_steps} x {self.n_envs})")
+        if self.trace not in TRACES:
+            raise ValueError(f"trace must be one of {TRACES}, got {self.trace!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         for name in ("gamma", "lam", "exploration_initial_eps", "exploration_final_eps"):
@@ -165,7 +171,8 @@ class PQNConfig:
         (the others are traced inputs, `train.agents.pqn.train.Hyper`)."""
         return ("pqn", self.hidden_sizes, self.layer_norm, self.n_envs, self.rollout_steps,
                 self.epochs, self.minibatches, self.replay_rollouts, self.loss,
-                self.select_every, self.select_starts, self.exploration_duration_mu > 0)
+                self.select_every, self.select_starts, self.exploration_duration_mu > 0,
+                self.trace)
 
     # ---------------------------------------------------------------- (de)serialisation
     def replace(self, **changes: Any) -> PQNConfig:
@@ -205,11 +212,35 @@ class PQNConfig:
                 if f.name != "preset" and getattr(self, f.name) != getattr(other, f.name)}
 
 
-PQN_N_ENVS = 256  # envs per run of the preset at its reference scale
+# The preset, measured at two scales (train/README.md, "PQN: how the preset was chosen"): 64 envs
+# per run (`train.reproduce`'s default: 20 seeds x 2 scenarios in one program) and 4096 (the
+# main job). Every run keeps at least MIN_TRANSITIONS_PER_ITERATION transitions per iteration
+# (64 envs: rollouts of 4 steps) and a replay of the last rollouts: at or below that many
+# envs' worth of data, 160 iterations, 8 rollouts kept, 2 passes of batch 256 over them (2,560
+# updates); above it (4096 envs: rollouts of one step), 100 iterations, 4 rollouts kept, one
+# pass of batch 512 (3,200 updates). Sizes in between follow the same two rules, untested.
+PQN_N_ENVS = 64
+MIN_TRANSITIONS_PER_ITERATION = 256
+SMALL = {"num_iterations": 160, "replay_rollouts": 8, "epochs": 2, "batch": 256}
+LARGE = {"num_iterations": 100, "replay_rollouts": 4, "epochs": 1, "batch": 512}
 
 
 def pqn(n_envs: int = PQN_N_ENVS) -> PQNConfig:
-    """The PQN preset at `n_envs` envs per run (placeholder numbers until tuned)."""
+    """The PQN preset at `n_envs` envs per run (the defaults of `PQNConfig` elsewhere).
+
+    Examples: 64 envs, rollouts of 4 steps, 160 iterations (40,960 env steps per run, about the
+    paper's 40,000; 2,560 updates of batch 256); 4096 envs, rollouts of 1 step, 100 iterations
+    (409,600 env steps per run; 3,200 updates of batch 512).
+    """
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-    return PQNConfig(n_envs=n_envs, preset="pqn")
+    rollout_steps = max(1, MIN_TRANSITIONS_PER_ITERATION // n_envs)
+    transitions = rollout_steps * n_envs
+    scale = SMALL if transitions <= MIN_TRANSITIONS_PER_ITERATION else LARGE
+    batch = min(scale["batch"], transitions)
+    while transitions % batch:  # minibatches must cut a rollout evenly
+        batch -= 1
+    return PQNConfig(n_envs=n_envs, rollout_steps=rollout_steps,
+                     num_iterations=scale["num_iterations"],
+                     replay_rollouts=scale["replay_rollouts"], epochs=scale["epochs"],
+                     minibatches=transitions // batch, preset="pqn")

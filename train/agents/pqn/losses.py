@@ -15,12 +15,16 @@ import optax
 
 
 def q_lambda_targets(reward: jax.Array, terminated: jax.Array, done: jax.Array,
-                     next_value: jax.Array, gamma: jax.Array, lam: jax.Array) -> jax.Array:
+                     next_value: jax.Array, gamma: jax.Array, lam: jax.Array,
+                     next_greedy: jax.Array | None = None) -> jax.Array:
     """Q(lambda) returns of one rollout, held constant in the loss.
 
     G_t = r_t + gamma (1 - terminated_t) [(1 - lam') V_t + lam' G_{t+1}], lam' = lam (1 - done_t),
     and at the rollout's last step G = r + gamma (1 - terminated) V: a mixture of n-step
-    returns bootstrapped with V_t = max_a Q(s_{t+1}, a), cut where an episode ends.
+    returns bootstrapped with V_t = max_a Q(s_{t+1}, a), cut where an episode ends. That is
+    Peng's Q(lambda), PQN's: the returns follow the behaviour policy, exploratory actions
+    included. With `next_greedy`, Watkins's Q(lambda): the trace is also cut (lam' = 0) where
+    the next action was exploratory, so that every target is a return of the greedy policy.
 
     Args:
         reward: (T, ...) rewards.
@@ -29,6 +33,8 @@ def q_lambda_targets(reward: jax.Array, terminated: jax.Array, done: jax.Array,
         next_value: (T, ...) max_a Q(s_{t+1}, a) of the state after each step (for a finished
             episode its last observation, not the reset's).
         gamma, lam: () discount and trace parameter.
+        next_greedy: None, or (T, ...) bool: the action taken at step t + 1 was the greedy one
+            (any value at the last step, whose trace is 0).
 
     Returns:
         (T, ...) the targets.
@@ -36,6 +42,8 @@ def q_lambda_targets(reward: jax.Array, terminated: jax.Array, done: jax.Array,
     reward = reward.astype(jnp.float32)
     continues = 1.0 - terminated.astype(jnp.float32)
     trace = lam * (1.0 - done.astype(jnp.float32))
+    if next_greedy is not None:
+        trace = trace * next_greedy.astype(jnp.float32)
 
     def backward(later_return, step):
         r, c, k, v = step

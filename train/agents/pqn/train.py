@@ -233,11 +233,13 @@ class Trainer:
             # The state after the step: a finished episode's last observation (bootstrapped
             # from if it was truncated), not the auto-reset's first.
             after = jnp.where(done[:, None], info["final_obs"].astype(jnp.float32), next_obs)
-            step = {"obs": obs, "action": action, "reward": reward.astype(jnp.float32),
-                    "terminated": terminated, "done": done, "after": after,
-                    **{name: jnp.where(done, info[name], 0).astype(jnp.float32)
-                       for name in ("episode_return", "episode_length", "episode_crashed",
-                                    "episode_merged") if name in info}}
+            # The finished episodes' figures: every info["episode_..."] (zero where none ended).
+            finished = {name: jnp.where(done.reshape(done.shape + (1,) * (value.ndim - 1)),
+                                        value, 0).astype(jnp.float32)
+                        for name, value in info.items() if name.startswith("episode_")}
+            step = {"obs": obs, "action": action, "greedy": action == greedy,
+                    "reward": reward.astype(jnp.float32),
+                    "terminated": terminated, "done": done, "after": after, **finished}
             return (next_obs, env_state, explore_action, explore_left), step
 
         (obs, env_state, explore_action, explore_left), rollout = jax.lax.scan(
@@ -333,13 +335,24 @@ class Trainer:
 
         `t` and `hyper` must not be batched under vmap (the selection is a `lax.cond` on t).
         """
+        state, metrics, _ = self.step_with_rollout(state, t, env_params, hyper)
+        return state, metrics
+
+    def step_with_rollout(self, state: PQNState, t: jax.Array, env_params=None,
+                          hyper: Hyper | None = None):
+        """`step`, also returning the rollout: {"done": (T, n_envs) bool, "reward", ...,
+        and every info["episode_..."] of the env (zero where no episode ended)}, for learners
+        built on this one (`train.agents.intent_choice`)."""
         env_params = self.env_params if env_params is None else env_params
         h = self.hyper if hyper is None else hyper
         epsilon = self.epsilon(t, h)
         state, rollout = self._rollout(state, t, env_params, self.env_epsilons(epsilon, h))
         next_value = jnp.max(self.apply(state.params, rollout["after"]), axis=-1)
+        next_greedy = None
+        if self.config.trace == "watkins":  # was the action after each step the greedy one?
+            next_greedy = jnp.concatenate([rollout["greedy"][1:], rollout["greedy"][-1:]])
         targets = q_lambda_targets(rollout["reward"], rollout["terminated"], rollout["done"],
-                                   next_value, h.gamma, h.lam)
+                                   next_value, h.gamma, h.lam, next_greedy)
         state = state.replace(replay=self._store(state.replay, rollout, targets, t))
         state, (loss, q_mean) = self._update(state, t, h)
         if self.config.select_every:
@@ -364,7 +377,7 @@ class Trainer:
             "select_score": select_score.astype(jnp.float32),
             "best_score": state.best_score,
         }
-        return state, metrics
+        return state, metrics, rollout
 
     def run(self, state: PQNState, t0: jax.Array, length: int, env_params=None,
             hyper: Hyper | None = None):
