@@ -66,7 +66,9 @@ def test_complete_run_writes_every_file(tmp_path):
     result = run_experiment(exp, env=ChainEnv(), log=lines.append)
     assert result.status == "complete" and result.iterations_done == CONFIG.num_iterations
     assert lines[1].startswith("compiling") and lines[2].startswith("compiled in")
-    assert "env steps/s" in lines[3] and "return" in lines[3]
+    assert any(line.startswith("memory:") for line in lines[:4])
+    progress = [line for line in lines if "env steps/s" in line]
+    assert len(progress) >= 1 and "return" in progress[0]
     for name in ("config.json", "metrics.csv", "checkpoint.msgpack", "learning_curves.png",
                  "run.json"):
         assert (tmp_path / name).exists(), name

@@ -1,9 +1,11 @@
-"""What both learners' loops share: keys, env sharding, and the jitted, vmapped-over-runs
-wrapper of a trainer's `init` and `run` (`BatchedTrainer`).
+"""What both learners' loops share: keys, env sharding, the trainer's common part
+(`TrainerBase`), and the jitted, vmapped-over-runs wrapper of a trainer's `init` and `run`
+(`BatchedTrainer`).
 
 A trainer (`train.agents.dqn.train.Trainer`, `train.agents.pqn.train.Trainer`) has
-`init(key, env_params) -> state`, `run(state, t0, length, env_params, hyper) -> (state,
-metrics)`, a `hyper` (its traced hyperparameters) and a `mesh` (or None).
+`init(key, env_params) -> state`, `step(state, t, env_params, hyper) -> (state, metrics)`,
+and from `TrainerBase`: `run` (a chunk of steps in one `lax.scan`), `train` (a whole run),
+`apply` (its Q-network), a `hyper` (its traced hyperparameters) and a `mesh` (or None).
 """
 
 from __future__ import annotations
@@ -41,6 +43,61 @@ def constrain_env(mesh, tree):
 def stack_trees(trees):
     """Stack pytrees with equal structure along a new leading axis."""
     return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+class TrainerBase:
+    """A learner's functions for one config and env (all pure; jit/vmap them as you like).
+
+    Args:
+        config: the learner's config (its `hidden_sizes`, `layer_norm`, `num_iterations`).
+        env: a gymnax-style env (default `jaxmerge.IntentMerge()`).
+        env_params: the env's params used when none are passed (default `env.default_params`).
+        mesh: a ("run", "env") `jax.sharding.Mesh` to shard over, or None (`train.sharding`);
+            with a mesh the env-indexed arrays are constrained to the "env" axis in the loop.
+
+    A subclass sets `Hyper` (its traced hyperparameters' class, with `Hyper.of(config)`) and
+    `metric_names`, and defines `init` and `step`.
+    """
+
+    Hyper: type
+    metric_names: tuple[str, ...]
+
+    def __init__(self, config, env=None, env_params=None, mesh=None):
+        from train.networks import make_q_network
+
+        self.config = config
+        self.env = default_env() if env is None else env
+        self.env_params = self.env.default_params if env_params is None else env_params
+        self.mesh = mesh
+        self.network = make_q_network(self.env.num_actions, config.hidden_sizes,
+                                      config.layer_norm)
+        self.hyper = self.Hyper.of(config)
+
+    def apply(self, params, obs: jax.Array) -> jax.Array:
+        """Q-values (..., num_actions) of obs (..., obs_dim)."""
+        return self.network.apply(params, obs)
+
+    def run(self, state, t0: jax.Array, length: int, env_params=None, hyper=None):
+        """Iterations t0 .. t0 + length - 1 in one `lax.scan`.
+
+        Returns:
+            (state, metrics) with metrics {name: (length,)} per iteration (`metric_names`).
+        """
+        ts = jnp.asarray(t0, jnp.int32) + jnp.arange(length, dtype=jnp.int32)
+        return jax.lax.scan(lambda s, t: self.step(s, t, env_params, hyper), state, ts)
+
+    def train(self, key: jax.Array, env_params=None):
+        """The whole run from one key: `init` then all `config.num_iterations` iterations.
+
+        Returns:
+            (final state, metrics {name: (num_iterations,)}).
+        """
+        state = self.init(key, env_params)
+        return self.run(state, 0, self.config.num_iterations, env_params)
+
+    def batched(self) -> BatchedTrainer:
+        """Jitted, vmapped (over runs) `init` and `run`, sharded over `self.mesh` if set."""
+        return BatchedTrainer(self)
 
 
 class BatchedTrainer:

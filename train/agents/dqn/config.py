@@ -14,9 +14,10 @@ the scanned loop with SB3's arithmetic (`OffPolicyAlgorithm.learn`, `DQN._on_ste
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-from typing import Any
+from typing import Any, ClassVar
+
+from train.agents.config_base import LearnerConfig
 
 PRESETS = ("paper", "fast")
 
@@ -27,7 +28,7 @@ ADDED_FIELDS = {"target_update_gradient_steps": 0, "tau": 1.0,
 
 
 @dataclasses.dataclass(frozen=True)
-class DQNConfig:
+class DQNConfig(LearnerConfig):
     """Hyperparameters of one DQN run (SB3 `DQN` semantics, MLP policy).
 
     Attributes:
@@ -86,6 +87,9 @@ class DQNConfig:
     adam_eps: float = 1e-8
     preset: str = "custom"
 
+    algorithm: ClassVar[str] = "dqn"
+    ADDED_FIELDS: ClassVar[dict[str, Any]] = ADDED_FIELDS
+
     def __post_init__(self):
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         positive = ("buffer_size", "batch_size", "train_freq", "gradient_steps",
@@ -122,10 +126,6 @@ class DQNConfig:
                              f"total_steps ({self.total_steps}): no update would ever run")
 
     # ---------------------------------------------------------------- derived, in iterations
-    @property
-    def algorithm(self) -> str:
-        return "dqn"
-
     @property
     def layer_norm(self) -> bool:
         """SB3's Q-network has no LayerNorm (`train.networks.QNetwork`)."""
@@ -169,47 +169,6 @@ class DQNConfig:
         (the others are traced inputs, `train.agents.dqn.train.Hyper`)."""
         return (self.hidden_sizes, self.n_envs, self.batch_size, self.buffer_rows,
                 self.gradient_steps, self.target_update_gradient_steps, self.tau)
-
-    # ---------------------------------------------------------------- (de)serialisation
-    def replace(self, **changes: Any) -> DQNConfig:
-        """A copy with some fields changed (marked "custom" unless `preset` is given)."""
-        changes.setdefault("preset", "custom")
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict of every field."""
-        out = dataclasses.asdict(self)
-        out["hidden_sizes"] = list(self.hidden_sizes)
-        out["algorithm"] = self.algorithm
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
-        """The inverse of `to_dict`; unknown or missing fields are an error, except the fields
-        added since results were first written (`ADDED_FIELDS`, which such files lack)."""
-        data = dict(data)
-        algorithm = data.pop("algorithm", "dqn")  # files written before PQN lack it
-        if algorithm != "dqn":
-            raise ValueError(f"not a DQN config: algorithm {algorithm!r}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        data = {**ADDED_FIELDS, **data}
-        unknown = sorted(set(data) - names)
-        missing = sorted(names - set(data))
-        if unknown or missing:
-            raise ValueError(f"not a DQNConfig: unknown fields {unknown}, missing {missing}")
-        data["hidden_sizes"] = tuple(data["hidden_sizes"])
-        return cls(**data)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-    def diff(self, other) -> dict[str, tuple[Any, Any]]:
-        """Fields (other than `preset`) whose values differ: name -> (self's, other's)."""
-        if not isinstance(other, DQNConfig):
-            return {"algorithm": (self.algorithm, getattr(other, "algorithm", type(other)))}
-        return {f.name: (getattr(self, f.name), getattr(other, f.name))
-                for f in dataclasses.fields(self)
-                if f.name != "preset" and getattr(self, f.name) != getattr(other, f.name)}
 
 
 # ------------------------------------------------------------------------------ presets

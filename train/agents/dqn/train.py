@@ -42,8 +42,8 @@ import optax
 from train.agents.dqn.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
 from train.agents.dqn.config import DQNConfig
 from train.agents.dqn.losses import dqn_loss, linear_epsilon
-from train.batched import BatchedTrainer, as_key, constrain_env, default_env
-from train.networks import QNetwork, init_params, make_q_network
+from train.batched import TrainerBase, as_key, constrain_env
+from train.networks import init_params
 
 METRIC_NAMES = ("episodes", "return_sum", "length_sum", "crashes", "merges", "loss", "q_mean",
                 "epsilon", "updates")
@@ -135,30 +135,12 @@ def learning_rate_at(t: jax.Array, n_envs: int, hyper: Hyper) -> jax.Array:
     return hyper.learning_rate + progress * (hyper.learning_rate_final - hyper.learning_rate)
 
 
-class Trainer:
-    """The DQN's functions for one config and env (all pure; jit/vmap them as you like).
+class Trainer(TrainerBase):
+    """The DQN's functions for one config and env (`train.batched.TrainerBase`: `run`,
+    `train`, `apply`, `batched`); the network is SB3's MLP (`config.layer_norm` is False)."""
 
-    Args:
-        config: the hyperparameters.
-        env: a gymnax-style env (default `jaxmerge.IntentMerge()`).
-        env_params: the env's params used when none are passed (default `env.default_params`).
-        mesh: a `jax.sharding.Mesh` with axes ("run", "env") to shard over, or None. With a mesh
-            the env-indexed arrays are constrained to the "env" axis inside the loop.
-    """
-
-    def __init__(self, config: DQNConfig, env=None, env_params=None, mesh=None):
-        self.config = config
-        self.env = default_env() if env is None else env
-        self.env_params = self.env.default_params if env_params is None else env_params
-        self.mesh = mesh
-        self.network: QNetwork = make_q_network(self.env.num_actions, config.hidden_sizes)
-        self.metric_names = METRIC_NAMES
-        self.hyper = Hyper.of(config)
-
-    # ------------------------------------------------------------------ pieces
-    def apply(self, params, obs: jax.Array) -> jax.Array:
-        """Q-values (..., num_actions) of obs (..., obs_dim)."""
-        return self.network.apply(params, obs)
+    Hyper = Hyper
+    metric_names = METRIC_NAMES
 
     def init(self, key: jax.Array, env_params=None) -> TrainState:
         """A fresh run from its key: network, optimiser, empty buffer, reset envs."""
@@ -315,30 +297,6 @@ class Trainer:
             "updates": state.num_updates.astype(jnp.float32),
         }
         return state, metrics
-
-    def run(self, state: TrainState, t0: jax.Array, length: int, env_params=None,
-            hyper: Hyper | None = None):
-        """Iterations t0 .. t0 + length - 1 in one `lax.scan`.
-
-        Returns:
-            (state, metrics) with metrics {name: (length,)} per iteration (`METRIC_NAMES`).
-        """
-        ts = jnp.asarray(t0, jnp.int32) + jnp.arange(length, dtype=jnp.int32)
-        return jax.lax.scan(lambda s, t: self.step(s, t, env_params, hyper), state, ts)
-
-    def train(self, key: jax.Array, env_params=None):
-        """The whole run from one key: `init` then all `config.num_iterations` iterations.
-
-        Returns:
-            (final TrainState, metrics {name: (num_iterations,)}).
-        """
-        state = self.init(key, env_params)
-        return self.run(state, 0, self.config.num_iterations, env_params)
-
-    # ------------------------------------------------------------------ batched, compiled
-    def batched(self) -> BatchedTrainer:
-        """Jitted, vmapped (over runs) `init` and `run`, sharded over `self.mesh` if set."""
-        return BatchedTrainer(self)
 
 
 def make_trainer(config: DQNConfig, env=None, env_params=None, mesh=None) -> Trainer:

@@ -14,8 +14,9 @@ Counts are in the loop's units: an *iteration* is one rollout of `rollout_steps`
 from __future__ import annotations
 
 import dataclasses
-import json
-from typing import Any
+from typing import ClassVar
+
+from train.agents.config_base import LearnerConfig
 
 LOSSES = ("mse", "huber")
 TRACES = ("peng", "watkins")
@@ -23,7 +24,7 @@ MAX_EXPLORATION_DURATION = 20  # policy steps: an episode's length at most
 
 
 @dataclasses.dataclass(frozen=True)
-class PQNConfig:
+class PQNConfig(LearnerConfig):
     """Hyperparameters of one PQN run.
 
     Attributes:
@@ -95,6 +96,9 @@ class PQNConfig:
     select_starts: int = 4
     preset: str = "custom"
 
+    algorithm: ClassVar[str] = "pqn"
+    LEGACY_ALGORITHM: ClassVar[str] = "pqn"
+
     def __post_init__(self):
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         for name in ("n_envs", "rollout_steps", "num_iterations", "epochs", "minibatches",
@@ -133,10 +137,6 @@ class PQNConfig:
 
     # ---------------------------------------------------------------- derived
     @property
-    def algorithm(self) -> str:
-        return "pqn"
-
-    @property
     def env_steps_per_iteration(self) -> int:
         """Transitions per env per iteration."""
         return self.rollout_steps
@@ -173,43 +173,6 @@ class PQNConfig:
                 self.epochs, self.minibatches, self.replay_rollouts, self.loss,
                 self.select_every, self.select_starts, self.exploration_duration_mu > 0,
                 self.trace)
-
-    # ---------------------------------------------------------------- (de)serialisation
-    def replace(self, **changes: Any) -> PQNConfig:
-        """A copy with some fields changed (marked "custom" unless `preset` is given)."""
-        changes.setdefault("preset", "custom")
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        out["hidden_sizes"] = list(self.hidden_sizes)
-        out["algorithm"] = self.algorithm
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> PQNConfig:
-        """The inverse of `to_dict`; unknown or missing fields are an error."""
-        data = dict(data)
-        algorithm = data.pop("algorithm", "pqn")
-        if algorithm != "pqn":
-            raise ValueError(f"not a PQN config: algorithm {algorithm!r}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown, missing = sorted(set(data) - names), sorted(names - set(data))
-        if unknown or missing:
-            raise ValueError(f"not a PQNConfig: unknown fields {unknown}, missing {missing}")
-        data["hidden_sizes"] = tuple(data["hidden_sizes"])
-        return cls(**data)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-    def diff(self, other) -> dict[str, tuple[Any, Any]]:
-        """Fields (other than `preset`) whose values differ: name -> (self's, other's)."""
-        if not isinstance(other, PQNConfig):
-            return {"algorithm": (self.algorithm, getattr(other, "algorithm", type(other)))}
-        return {f.name: (getattr(self, f.name), getattr(other, f.name))
-                for f in dataclasses.fields(self)
-                if f.name != "preset" and getattr(self, f.name) != getattr(other, f.name)}
 
 
 # The preset, measured at two scales (train/README.md, "PQN: how the preset was chosen"): 64 envs

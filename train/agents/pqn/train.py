@@ -39,8 +39,8 @@ import optax
 from jaxmerge import scenario as sc
 from train.agents.pqn.config import MAX_EXPLORATION_DURATION, PQNConfig
 from train.agents.pqn.losses import pqn_loss, q_lambda_targets
-from train.batched import BatchedTrainer, as_key, constrain_env, default_env
-from train.networks import QNetwork, init_params, make_q_network
+from train.batched import TrainerBase, as_key, constrain_env
+from train.networks import init_params
 
 METRIC_NAMES = ("episodes", "return_sum", "length_sum", "crashes", "merges", "loss", "q_mean",
                 "epsilon", "updates", "select_score", "best_score")
@@ -120,31 +120,13 @@ def make_optimizer(hyper: Hyper, learning_rate: jax.Array) -> optax.GradientTran
                        optax.adam(learning_rate, eps=hyper.adam_eps))
 
 
-class Trainer:
-    """PQN's functions for one config and env (all pure; jit/vmap them as you like).
+class Trainer(TrainerBase):
+    """PQN's functions for one config and env (`train.batched.TrainerBase`: `run`, `train`,
+    `apply`, `batched`). The env is gymnax-style (default `jaxmerge.IntentMerge()`);
+    selection needs its `reset_case` (without selection any env of that API works)."""
 
-    Args:
-        config: the hyperparameters.
-        env: a gymnax-style env (default `jaxmerge.IntentMerge()`); selection needs its
-            `reset_case` (without selection any env of that API works).
-        env_params: the env's params used when none are passed.
-        mesh: a ("run", "env") `jax.sharding.Mesh` or None (`train.sharding`).
-    """
-
+    Hyper = Hyper
     metric_names = METRIC_NAMES
-
-    def __init__(self, config: PQNConfig, env=None, env_params=None, mesh=None):
-        self.config = config
-        self.env = default_env() if env is None else env
-        self.env_params = self.env.default_params if env_params is None else env_params
-        self.mesh = mesh
-        self.network: QNetwork = make_q_network(self.env.num_actions, config.hidden_sizes,
-                                                config.layer_norm)
-        self.hyper = Hyper.of(config)
-
-    def apply(self, params, obs: jax.Array) -> jax.Array:
-        """Q-values (..., num_actions) of obs (..., obs_dim)."""
-        return self.network.apply(params, obs)
 
     def init(self, key: jax.Array, env_params=None) -> PQNState:
         """A fresh run from its key: network, optimiser, reset envs."""
@@ -378,21 +360,6 @@ class Trainer:
             "best_score": state.best_score,
         }
         return state, metrics, rollout
-
-    def run(self, state: PQNState, t0: jax.Array, length: int, env_params=None,
-            hyper: Hyper | None = None):
-        """Iterations t0 .. t0 + length - 1 in one `lax.scan`; metrics {name: (length,)}."""
-        ts = jnp.asarray(t0, jnp.int32) + jnp.arange(length, dtype=jnp.int32)
-        return jax.lax.scan(lambda s, t: self.step(s, t, env_params, hyper), state, ts)
-
-    def train(self, key: jax.Array, env_params=None):
-        """The whole run from one key: `init` then every iteration. (state, metrics)."""
-        state = self.init(key, env_params)
-        return self.run(state, 0, self.config.num_iterations, env_params)
-
-    def batched(self) -> BatchedTrainer:
-        """Jitted, vmapped (over runs) `init` and `run`, sharded over `self.mesh` if set."""
-        return BatchedTrainer(self)
 
 
 def make_train(config: PQNConfig, env=None, env_params=None) -> Callable:
