@@ -55,6 +55,10 @@ class Checkpoint:
 
 
 def _template(config: AgentConfig, obs_dim: int, num_actions: int):
+    """The shapes of one run's policy: the config's own `params_template` where it has one
+    (a learner whose policy is more than a Q-network), else its Q-network's."""
+    if hasattr(config, "params_template"):
+        return config.params_template(obs_dim, num_actions)
     network = make_q_network(num_actions, config.hidden_sizes, config.layer_norm)
     return jax.eval_shape(lambda: init_params(network, jax.random.key(0), obs_dim))
 
@@ -132,7 +136,9 @@ def load_checkpoint(path: str | os.PathLike, config: AgentConfig | None = None,
         payload["runs"], dict) else tuple(dict(run) for run in payload["runs"])
     num_runs = len(runs)
     template = _template(stored, sizes["obs_dim"], sizes["num_actions"])
-    want = {k: (num_runs, *v) for k, v in _flat_shapes(template).items()}
+    # Compared as state dicts (what the file holds), so that dataclass nodes name alike.
+    want = {k: (num_runs, *v) for k, v in _flat_shapes(
+        flax.serialization.to_state_dict(template)).items()}
     got = _flat_shapes(payload["params"])
     bad = [f"{k}: stored {got.get(k)} vs expected {v}" for k, v in want.items()
            if got.get(k) != v]

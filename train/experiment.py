@@ -59,6 +59,15 @@ class ExperimentConfig:
         progress_reports: about how many chunks the run is cut into.
         curve_points: about how many points per run `metrics.csv` holds.
         parallel_compile: compile the evaluation in a thread beside the training loop.
+        variants: more runs per (scenario, seed): each run is a (sharing, variant, seed), its
+            dict the variant's keys added (e.g. {"group": "omega=0.5", "mode": "learn",
+            "omega": 0.5}); an env with `run_params(run)` makes each run's env params from it
+            (default: `env.default_params` with the run's sharing). A variant's "group" names
+            it in the progress lines and the learning curves. The default, one empty variant,
+            gives the runs (sharing, seed).
+        later_s_per_s: the time a caller will spend after this experiment, per second of this
+            one's training (e.g. its later phases' share of the work); the progress lines add
+            it to their estimate of the time left.
     """
 
     dqn: AgentConfig
@@ -69,6 +78,8 @@ class ExperimentConfig:
     progress_reports: int = 20
     curve_points: int = 100
     parallel_compile: bool = True
+    variants: tuple[dict[str, Any], ...] = ({},)
+    later_s_per_s: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
@@ -78,13 +89,17 @@ class ExperimentConfig:
             raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
         if not self.sharing or len(set(self.sharing)) != len(self.sharing):
             raise ValueError(f"sharing must be distinct and non-empty, got {self.sharing}")
+        object.__setattr__(self, "variants", tuple(dict(v) for v in self.variants))
+        if not self.variants or any({"run", "seed", "sharing"} & set(v) for v in self.variants):
+            raise ValueError("variants must be non-empty and may not set run, seed or sharing")
 
     @property
     def runs(self) -> list[dict[str, Any]]:
-        """One dict per run, scenario-major: [{"run", "seed", "sharing"}]."""
-        return [{"run": i, "seed": seed, "sharing": sharing}
-                for i, (sharing, seed) in enumerate(
-                    (sh, s) for sh in self.sharing for s in self.seeds)]
+        """One dict per run, scenario-major, then variant, then seed: [{"run", "seed",
+        "sharing", **variant}]."""
+        return [{"run": i, "seed": seed, "sharing": sharing, **variant}
+                for i, (sharing, variant, seed) in enumerate(
+                    (sh, v, s) for sh in self.sharing for v in self.variants for s in self.seeds)]
 
 
 @dataclasses.dataclass
@@ -96,6 +111,7 @@ class ExperimentResult:
     timing: dict[str, float]
     evaluation: dict[str, Any] | None
     params: Any  # leaves (R, ...), None if nothing was trained
+    metrics: dict[str, np.ndarray] | None = None  # per iteration {name: (R, T, ...)}
 
 
 def chunk_length(num_iterations: int, reports: int) -> int:
@@ -109,13 +125,15 @@ def chunk_length(num_iterations: int, reports: int) -> int:
 
 
 def bin_metrics(metrics: dict[str, np.ndarray], env_steps_per_iteration: int,
-                points: int) -> list[dict]:
+                points: int, episode_metrics: dict[str, str] | None = None) -> list[dict]:
     """Per run, bins of iterations -> learning-curve rows (`CSV_COLUMNS` less run/seed/sharing).
 
     Args:
         metrics: {name: (R, T)} per-iteration sums over envs (the learner's `METRIC_NAMES`;
             "select_score", the PQN's selection score where one was taken, is optional).
         env_steps_per_iteration: transitions of one run per iteration (n_envs x steps).
+        episode_metrics: more columns, each a per-episode mean: {column: the metric summed
+            over the finished episodes} (a learner's `episode_metrics`).
     """
     num_runs, total = metrics["episodes"].shape
     width = max(1, math.ceil(total / max(points, 1)))
@@ -146,6 +164,7 @@ def bin_metrics(metrics: dict[str, np.ndarray], env_steps_per_iteration: int,
                 "epsilon": float(metrics["epsilon"][r, sl].mean()),
                 "updates": int(updates[r, end - 1]),
                 "select_score": _last_score(metrics.get("select_score"), r, sl),
+                **{column: per_episode(name) for column, name in (episode_metrics or {}).items()},
             })
     return rows
 
@@ -159,13 +178,19 @@ def _last_score(scores: np.ndarray | None, run: int, sl: slice) -> float:
 
 
 def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]]) -> Path:
+    """`CSV_COLUMNS`, with the runs' variant keys after run/seed/sharing and a learner's
+    `episode_metrics` columns at the end."""
+    variant_keys = [k for k in runs[0] if k not in CSV_COLUMNS]
+    extra = [k for k in rows[0][0] if k not in CSV_COLUMNS] if rows and rows[0] else []
+    fieldnames = (*CSV_COLUMNS[:3], *variant_keys, *CSV_COLUMNS[3:], *extra)
     with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        writer = csv.DictWriter(f, fieldnames=fieldnames)
         writer.writeheader()
         for run, run_rows in zip(runs, rows, strict=True):
             for row in run_rows:
                 writer.writerow({"run": run["run"], "seed": run["seed"],
-                                 "sharing": int(run["sharing"]), **row})
+                                 "sharing": int(run["sharing"]),
+                                 **{k: run[k] for k in variant_keys}, **row})
     return path
 
 
@@ -291,8 +316,12 @@ def run_experiment(exp: ExperimentConfig, env=None,
         f"per run, on {describe(mesh)}")
 
     keys = jnp.stack([jax.random.key(run["seed"]) for run in runs])
-    env_params = stack_trees([env.default_params.replace(sharing=jnp.asarray(run["sharing"]))
-                              for run in runs])
+    run_params = getattr(env, "run_params", None)
+    env_params = stack_trees([
+        run_params(run) if run_params is not None
+        else env.default_params.replace(sharing=jnp.asarray(run["sharing"])) for run in runs])
+    groups = progress_groups(runs, exp.sharing)
+    episode_metrics = getattr(trainer, "episode_metrics", {})
     timing: dict[str, float] = {}
     total = c.num_iterations
     length = chunk_length(total, exp.progress_reports)
@@ -316,16 +345,21 @@ def run_experiment(exp: ExperimentConfig, env=None,
         line = (f"[{done_iterations:>{len(str(total))}}/{total} it, "
                 f"{done_iterations * steps_per_iteration:,} env steps/run] "
                 f"{num_runs * steps_per_iteration * size / elapsed:,.0f} env steps/s")
-        for sharing in exp.sharing:
-            mask = np.array([r["sharing"] == sharing for r in runs])
+        for label, mask in groups:
             ret, crash = _recent({k: v[mask] for k, v in metrics.items()},
                                  np.ones((mask.sum(), size), bool))
-            line += (f" | {'sharing' if sharing else 'no sharing'}: return {ret:6.3f}, "
-                     f"crash {100 * crash:4.1f} %")
+            line += f" | {label}: return {ret:6.3f}, crash {100 * crash:4.1f} %"
+            episodes = metrics["episodes"][mask].sum()
+            for column, name in episode_metrics.items():
+                value = metrics[name][mask].sum() / max(episodes, 1)
+                line += f", {column.removeprefix('mean_')} {value:.3f}"
         line += f" | eps {float(metrics['epsilon'][0, -1]):.3f}"
-        if done_iterations < total:
-            left = (time.perf_counter() - train_start) / done_iterations * (total - done_iterations)
-            line += f" | training left ~{left:.0f} s"
+        if done_iterations < total or exp.later_s_per_s:
+            spent = time.perf_counter() - train_start
+            left = spent / done_iterations * (total - done_iterations)
+            later = exp.later_s_per_s * spent / done_iterations * total
+            line += f" | training left ~{left:.0f} s" + (
+                f" (+ ~{later:.0f} s after this)" if later else "")
         log(line)
 
     # The evaluation compiles in a thread while the training loop compiles here (XLA compiles
@@ -380,10 +414,11 @@ def run_experiment(exp: ExperimentConfig, env=None,
     params = None
     evaluation = None
     if metrics_all is not None:
-        rows = bin_metrics(metrics_all, steps_per_iteration, exp.curve_points)
+        rows = bin_metrics(metrics_all, steps_per_iteration, exp.curve_points, episode_metrics)
         write_metrics_csv(out / "metrics.csv", runs, rows)
         learning_curves(out / "learning_curves.png", [
             {"label": f"seed {run['seed']}", "sharing": run["sharing"],
+             **({"group": run["group"]} if "group" in run else {}),
              **{k: np.array([row[k] for row in run_rows]) for k in
                 ("env_steps", "mean_return", "crash_rate", "loss")}}
             for run, run_rows in zip(runs, rows, strict=True)],
@@ -414,7 +449,21 @@ def run_experiment(exp: ExperimentConfig, env=None,
                                    "devices": describe(mesh)})
     log(f"done ({status}) in {timing['wall_s']:.1f} s; files in {out}/")
     return ExperimentResult(status=status, out=out, runs=runs, iterations_done=done_iterations,
-                            timing=timing, evaluation=evaluation, params=params)
+                            timing=timing, evaluation=evaluation, params=params,
+                            metrics=metrics_all)
+
+
+def progress_groups(runs: Sequence[dict],
+                    sharing: Sequence[bool]) -> list[tuple[str, np.ndarray]]:
+    """(label, run mask) of each group a progress line reports: the scenarios ("sharing",
+    "no sharing"), or, where the runs carry a "group", each group (in each scenario)."""
+    scenario = {True: "sharing", False: "no sharing"}
+    if not any("group" in run for run in runs):
+        return [(scenario[sh], np.array([r["sharing"] == sh for r in runs])) for sh in sharing]
+    labels = list(dict.fromkeys((run.get("group"), run["sharing"]) for run in runs))
+    return [(str(group) + (f", {scenario[sh]}" if len(sharing) > 1 else ""),
+             np.array([(r.get("group"), r["sharing"]) == (group, sh) for r in runs]))
+            for group, sh in labels]
 
 
 def memory_line(state, peak_bytes: int | None) -> str:

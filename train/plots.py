@@ -1,4 +1,5 @@
-"""PNG figures: learning curves of a training run, and the Table 1 comparison."""
+"""PNG figures: learning curves of a training run, the Table 1 comparison, and the intent
+choice's (`train.intent_choice`)."""
 
 from __future__ import annotations
 
@@ -34,19 +35,29 @@ def learning_curves(path: Path, curves: Sequence[dict[str, Any]], title: str = "
 
     Args:
         curves: per run {"label", "sharing", "env_steps" (K,), "mean_return" (K,),
-            "crash_rate" (K,), "loss" (K,)} (NaN where no episode ended in a bin).
+            "crash_rate" (K,), "loss" (K,)} (NaN where no episode ended in a bin), and
+            optionally "group": then the colour is the group's (and a run without sharing
+            is dashed), else the scenario's.
     """
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), constrained_layout=True)
+    groups = list(dict.fromkeys(c["group"] for c in curves if "group" in c))
+    group_colours = {g: plt.get_cmap("tab10")(i % 10) for i, g in enumerate(groups)}
     for curve in curves:
-        colour = SCENARIO_COLOURS[bool(curve["sharing"])]
+        if "group" in curve:
+            colour = group_colours[curve["group"]]
+            style = "-" if curve["sharing"] else "--"
+        else:
+            colour, style = SCENARIO_COLOURS[bool(curve["sharing"])], "-"
         for ax, key in zip(axes, ("mean_return", "crash_rate", "loss"), strict=True):
-            ax.plot(curve["env_steps"], curve[key], color=colour, alpha=0.6, lw=1)
+            ax.plot(curve["env_steps"], curve[key], style, color=colour, alpha=0.6, lw=1)
+    for group, colour in group_colours.items():
+        axes[0].plot([], [], color=colour, label=str(group))
     for sharing, colour in SCENARIO_COLOURS.items():
-        if any(bool(c["sharing"]) == sharing for c in curves):
+        if not groups and any(bool(c["sharing"]) == sharing for c in curves):
             axes[0].plot([], [], color=colour, label="with sharing" if sharing else
                          "without sharing")
-    axes[0].legend(loc="lower right")
+    axes[0].legend(loc="lower right", fontsize=8 if len(groups) > 4 else None)
     for ax, label in zip(axes, ("training episode return", "training crash rate",
                                 "TD loss (Huber)"), strict=True):
         ax.set_xlabel("env steps (per run)")
@@ -104,6 +115,117 @@ def table1_comparison(path: Path, labels: Sequence[str], ours: dict[str, np.ndar
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(title + ("\nerror bars: " + "; ".join(sorted(kinds)) if kinds else ""),
                  fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _case_colours(count: int):
+    plt = _pyplot()
+    cmap = plt.get_cmap("tab10")
+    return [cmap(i % 10) for i in range(count)]
+
+
+def intent_choice_figure(path: Path, summary: dict[str, Any], cases: Sequence[str]) -> Path:
+    """The sender's learned choice per omega (`train.agents.intent_choice.evaluate`'s
+    summary; its first scenario): (left) how often each case is chosen; (middle) the
+    objective of the learned choice, the paper's random intent and every fixed case, with
+    95 % CIs over seeds; (right) the choices per tercile of the start value they depend on
+    most."""
+    plt = _pyplot()
+    scenario, block = next(iter(summary.items()))
+    rows = list(block["omegas"].values())
+    omegas = np.array([row["omega"] for row in rows])
+    colours = _case_colours(len(cases))
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)
+    learned = [row for row in rows if "learned" in row]
+    width = 0.8 / max(len(learned), 1)
+    x = np.arange(len(cases))
+    for j, row in enumerate(learned):
+        axes[0].bar(x + (j - (len(learned) - 1) / 2) * width, 100 * np.asarray(
+            row["choice_shares"]), width, label=f"omega {row['omega']:g}",
+            color=plt.get_cmap("viridis")(j / max(len(learned) - 1, 1)))
+    axes[0].set_xticks(x, cases, rotation=30, ha="right", rotation_mode="anchor")
+    axes[0].set_ylabel("% of (seed, start) pairs")
+    axes[0].set_title("cases the trained sender chooses")
+    axes[0].legend(fontsize=8)
+
+    def line(ax, key, label, style, colour, lw=2.0):
+        present = [row for row in rows if key(row) is not None]
+        if not present:
+            return
+        w = np.array([row["omega"] for row in present])
+        mean = np.array([key(row)["mean"] for row in present])
+        low = np.array([key(row)["low"] for row in present])
+        high = np.array([key(row)["high"] for row in present])
+        yerr = np.nan_to_num(np.clip([mean - low, high - mean], 0, None))
+        ax.errorbar(w, mean, yerr=yerr, fmt=style, color=colour, lw=lw, capsize=3, label=label)
+
+    ax = axes[1]
+    for k, case in enumerate(cases):
+        line(ax, lambda row, case=case: row.get("fixed", {}).get(case, {}).get("objective"),
+             f"fixed {case}", ":", colours[k], lw=1.0)
+    line(ax, lambda row: row.get("paper", {}).get("objective"), "(a) paper: random intent",
+         "s--", "black")
+    line(ax, lambda row: row.get("learned", {}).get("objective"), "learned choice", "o-",
+         "tab:red", lw=2.5)
+    ax.set_xlabel("omega (weight of the merging car's return)")
+    ax.set_ylabel("objective: sender's + omega x receiver's return")
+    ax.set_xticks(omegas)
+    ax.set_title("objective, 95 % CI over seeds")
+    ax.legend(fontsize=7, ncols=2)
+    ax.grid(alpha=0.3)
+
+    ax = axes[2]
+    bars, labels = [], []
+    for row in learned:
+        ctx = row["context"]
+        for b, shares in enumerate(ctx["shares_by_bin"]):
+            bars.append(np.asarray(shares) * 100)
+            labels.append(f"omega {row['omega']:g}\n{('low', 'mid', 'high')[b]}")
+    if bars:
+        bars = np.array(bars)
+        bottom = np.zeros(len(bars))
+        for k, case in enumerate(cases):
+            if bars[:, k].any():
+                ax.bar(np.arange(len(bars)), bars[:, k], bottom=bottom, color=colours[k],
+                       label=case)
+                bottom += bars[:, k]
+        ax.set_xticks(np.arange(len(bars)), labels, fontsize=7)
+        ax.set_title("choices per tercile (low / mid / high) of the start value\nthey depend "
+                     "on most, per omega (intent_choice.md names it)", fontsize=9)
+        ax.set_ylabel("% of (seed, start) pairs")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"The sender's intent choice ({scenario.replace('_', ' ')})")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def sender_learning(path: Path, counts: Sequence[np.ndarray], labels: Sequence[str],
+                    cases: Sequence[str], bins: int = 40) -> Path:
+    """The cases the learning senders chose during training (exploration included): per
+    group (e.g. an omega), the share of finished episodes per case, in `bins` bins of
+    iterations. counts: per group (T, NUM_CASES) finished episodes per iteration and case,
+    summed over the group's runs."""
+    plt = _pyplot()
+    colours = _case_colours(len(cases))
+    fig, axes = plt.subplots(1, len(counts), figsize=(5 * len(counts), 3.8), squeeze=False,
+                             constrained_layout=True)
+    for ax, group, label in zip(axes[0], counts, labels, strict=True):
+        group = np.asarray(group, np.float64)
+        edges = np.linspace(0, group.shape[0], min(bins, group.shape[0]) + 1).astype(int)
+        binned = np.array([group[a:b].sum(0) for a, b in zip(edges[:-1], edges[1:],
+                                                             strict=True)])
+        shares = 100 * binned / np.maximum(binned.sum(1, keepdims=True), 1)
+        ax.stackplot(edges[1:], shares.T, colors=colours, labels=cases)
+        ax.set_xlim(edges[1], edges[-1])
+        ax.set_ylim(0, 100)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("% of finished training episodes")
+        ax.set_title(label)
+    axes[0, -1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.suptitle("cases chosen during training (epsilon-greedy)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

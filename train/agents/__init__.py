@@ -8,6 +8,11 @@ A config (`DQNConfig`, `PQNConfig`) names its learner (`config.algorithm`); the 
   default of `python -m train.dqn` and `python -m train.reproduce`);
 - `fast`: the SB3-shaped DQN with parallel envs and 3.3x fewer updates than the paper;
 - `paper`: the paper's SB3 DQN, exactly (one env, 40,000 steps).
+
+Beside them, `intent_choice/`: the sender (AV 2) choosing its intent, a contextual bandit
+learned jointly with a PQN receiver (`IntentChoiceConfig`, algorithm "intent_choice"; not a
+receiver preset: its env is `train.agents.intent_choice.env.IntentChoice`, its CLI
+`python -m train.intent_choice`).
 """
 
 from __future__ import annotations
@@ -16,12 +21,13 @@ from typing import Any
 
 from train.agents.dqn import config as dqn_config
 from train.agents.dqn.config import DQNConfig
+from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.pqn import config as pqn_config
 from train.agents.pqn.config import PQNConfig
 
 PRESETS = ("pqn", "fast", "paper")
-ALGORITHMS = {"pqn": PQNConfig, "dqn": DQNConfig}
-AgentConfig = DQNConfig | PQNConfig
+ALGORITHMS = {"pqn": PQNConfig, "dqn": DQNConfig, "intent_choice": IntentChoiceConfig}
+AgentConfig = DQNConfig | PQNConfig | IntentChoiceConfig
 
 
 def preset(name: str, n_envs: int | None = None) -> AgentConfig:
@@ -55,6 +61,8 @@ def make_trainer(config: AgentConfig, env=None, env_params=None, mesh=None):
     """The learner's `Trainer` for this config."""
     if isinstance(config, PQNConfig):
         from train.agents.pqn.train import Trainer
+    elif isinstance(config, IntentChoiceConfig):
+        from train.agents.intent_choice.train import Trainer
     elif isinstance(config, DQNConfig):
         from train.agents.dqn.train import Trainer
     else:
@@ -66,6 +74,8 @@ def hyper_of(config: AgentConfig):
     """The config's traced hyperparameters (the compiled loop's `hyper` argument)."""
     if isinstance(config, PQNConfig):
         from train.agents.pqn.train import Hyper
+    elif isinstance(config, IntentChoiceConfig):
+        from train.agents.intent_choice.train import Hyper
     else:
         from train.agents.dqn.train import Hyper
     return Hyper.of(config)

@@ -1,0 +1,16 @@
+"""The sender chooses its intent (issue 12, the paper's open question Q3), learned jointly
+with the receiver.
+
+- `env.py`: `IntentChoice`, `jaxmerge.IntentMerge` whose resets start the case the sender
+  picks from the initial configuration (learned, the paper's random draw, or one fixed case),
+  a traced input;
+- `bandit.py`: the sender's choice, a linear contextual bandit over the 10 cases (discounted
+  ridge regression of both cars' returns), epsilon-greedy;
+- `config.py`: `IntentChoiceConfig`, the receiver's PQN config and the bandit's numbers;
+- `train.py`: the joint loop (`Trainer`): a PQN iteration of the receiver, then a bandit
+  update, one scan vmapped over runs;
+- `evaluate.py`: the evaluation that answers the question (choices, returns and crash rates
+  against the baselines, the highway-env cross-check, the tables and figures).
+
+The CLI is `python -m train.intent_choice`.
+"""
