@@ -299,6 +299,7 @@ def test_start_scenario_is_the_jittered_start():
 @pytest.mark.parametrize("args, message", [
     (["--omega", "1.5"], "--omega takes distinct numbers in [0, 1]"),
     (["--seeds", "0"], "--seeds takes a count"),
+    (["--forgetting", "2"], "forgetting must lie in [0, 1]"),
 ])
 def test_bad_input_is_a_one_line_error(args, message):
     proc = subprocess.run([sys.executable, "-m", "train.intent_choice", *args],

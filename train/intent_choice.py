@@ -101,6 +101,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="envs per run (the receivers' PQN preset at this size)")
     parser.add_argument("--iterations", type=_positive, default=None,
                         help="iterations of the joint phase (default: the PQN preset's)")
+    defaults = IntentChoiceConfig()
+    parser.add_argument("--sender-epsilon-final", type=float,
+                        default=defaults.sender_epsilon_final,
+                        help="the sender's exploration rate after its decay (from 1)")
+    parser.add_argument("--sender-exploration-fraction", type=float,
+                        default=defaults.sender_exploration_fraction,
+                        help="the share of the joint iterations over which it decays")
+    parser.add_argument("--forgetting", type=float, default=defaults.forgetting,
+                        help="the bandit's per-iteration weight of older episodes (1: none "
+                             "forgotten)")
     parser.add_argument("--fixed-iterations", type=_non_negative, default=FIXED_ITERATIONS,
                         help="iterations of each fixed-case receiver (0: no fixed baselines)")
     parser.add_argument("--eval-starts", type=_positive, default=ev.ChoiceEvalConfig.num_starts,
@@ -146,6 +156,11 @@ def rebuild_report(out: Path, log=print) -> int:
 def phases(args: argparse.Namespace) -> list[dict]:
     """The training phases: {"name", "config", "variants"}."""
     config = IntentChoiceConfig(receiver=pqn(args.n_envs))
+    bandit_numbers = {"sender_epsilon_final": args.sender_epsilon_final,
+                      "sender_exploration_fraction": args.sender_exploration_fraction,
+                      "forgetting": args.forgetting}
+    if any(getattr(config, name) != value for name, value in bandit_numbers.items()):
+        config = config.replace(**bandit_numbers)  # ValueError on a number out of range
     if args.iterations is not None:
         config = config.with_iterations(args.iterations)
     joint = [{"group": f"omega={w:g}", "mode": "learn", "omega": w, "case": None}

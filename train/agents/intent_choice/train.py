@@ -32,7 +32,7 @@ from train.agents.intent_choice import bandit
 from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.intent_choice.env import LEARN, ChoiceParams, IntentChoice
 from train.agents.pqn import train as pqn_train
-from train.batched import BatchedTrainer
+from train.batched import TrainerBase
 
 METRIC_NAMES = pqn_train.METRIC_NAMES + ("sender_return_sum", "sender_crashes",
                                          "sender_epsilon", "case_counts")
@@ -71,9 +71,8 @@ class Hyper:
             num_iterations=jnp.int32(config.num_iterations)))
 
 
-class Trainer:
-    """The joint learner (the trainer protocol of `train.batched`: `init`, `run`, `hyper`,
-    `apply`, `metric_names`, `batched`).
+class Trainer(TrainerBase):
+    """The joint learner (`train.batched.TrainerBase`: `run`, `train`, `batched` from it).
 
     Args:
         config: the receiver's PQN config and the bandit's numbers.
@@ -82,6 +81,7 @@ class Trainer:
         mesh: a ("run", "env") mesh or None.
     """
 
+    Hyper = Hyper
     metric_names = METRIC_NAMES
     # Per-episode means for `train.experiment`'s progress lines and metrics.csv.
     episode_metrics = {"mean_sender_return": "sender_return_sum",
@@ -89,12 +89,8 @@ class Trainer:
 
     def __init__(self, config: IntentChoiceConfig, env: IntentChoice | None = None,
                  env_params: ChoiceParams | None = None, mesh=None):
-        self.config = config
-        self.env = IntentChoice() if env is None else env
-        self.env_params = self.env.default_params if env_params is None else env_params
-        self.mesh = mesh
+        super().__init__(config, IntentChoice() if env is None else env, env_params, mesh)
         self.receiver = pqn_train.Trainer(config.receiver, self.env, self.env_params, mesh)
-        self.hyper = Hyper.of(config)
 
     def apply(self, params, obs: jax.Array) -> jax.Array:
         """The receiver's Q-values (..., num_actions) of obs (..., obs_dim); `params` is a
@@ -138,19 +134,6 @@ class Trainer:
                        case_counts=jnp.sum(jax.nn.one_hot(case, bandit.NUM_ARMS)
                                            * done[:, None], axis=0))
         return JointState(receiver=receiver, sender=sender), metrics
-
-    def run(self, state: JointState, t0: jax.Array, length: int,
-            env_params: ChoiceParams | None = None, hyper: Hyper | None = None):
-        """Iterations t0 .. t0 + length - 1 in one `lax.scan`; metrics {name: (length, ...)}."""
-        ts = jnp.asarray(t0, jnp.int32) + jnp.arange(length, dtype=jnp.int32)
-        return jax.lax.scan(lambda s, t: self.step(s, t, env_params, hyper), state, ts)
-
-    def train(self, key: jax.Array, env_params: ChoiceParams | None = None):
-        """The whole run from one key: (state, metrics)."""
-        return self.run(self.init(key, env_params), 0, self.config.num_iterations, env_params)
-
-    def batched(self) -> BatchedTrainer:
-        return BatchedTrainer(self)
 
 
 def make_train(config: IntentChoiceConfig, env: IntentChoice | None = None,
