@@ -24,13 +24,14 @@ import pytest
 import jaxmerge
 from jaxmerge import scenario as sc
 from train import intent_choice as cli
-from train.agents.intent_choice import bandit
+from train.agents.intent_choice import bandit, summary
 from train.agents.intent_choice import evaluate as ev
 from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.intent_choice.env import PAPER_CASE_PROBABILITIES, IntentChoice, context_of
 from train.agents.pqn.config import PQNConfig
 from train.batched import stack_trees
 from train.checkpoint import CheckpointError, load_checkpoint
+from train.evaluation import CASE_LABELS
 from train.experiment import ExperimentConfig, run_experiment
 
 TINY = ["--omega", "0,1", "--seeds", "2", "--n-envs", "16", "--iterations", "6",
@@ -198,8 +199,8 @@ def test_evaluation_covers_every_run_and_agrees_with_highway_env(cli_run):
     assert set(block) == {"0.0", "1.0"}
     for row in block.values():
         assert np.isclose(sum(row["choice_shares"]), 1.0)
-        assert set(row["fixed"]) == set(ev.CASE_LABELS)
-        assert row["best_fixed"] in ev.CASE_LABELS and "paper" in row
+        assert set(row["fixed"]) == set(CASE_LABELS)
+        assert row["best_fixed"] in CASE_LABELS and "paper" in row
         learned = row["learned"]
         assert learned["objective"]["mean"] == pytest.approx(
             learned["sender_return"]["mean"] + row["omega"] * learned["receiver_return"]["mean"])
@@ -267,18 +268,18 @@ def test_start_dependence_is_cross_validated():
     objective = np.zeros((3, seeds, starts)) + noise
     objective[0, :, :20] += 1.0
     objective[1, :, 20:] += 1.0
-    assert ev.start_dependence(objective)["gain"] > 0.4
+    assert summary.start_dependence(objective)["gain"] > 0.4
     # One case best everywhere, the rest noise: no gain beyond the noise.
     flat = noise.copy()
     flat[2] += 1.0
-    assert abs(ev.start_dependence(flat)["gain"]) < 0.05
+    assert abs(summary.start_dependence(flat)["gain"]) < 0.05
 
 
 def test_context_dependence_finds_the_feature():
     rng = np.random.default_rng(1)
     context = rng.uniform(-1, 1, size=(300, bandit.CONTEXT_DIM))
     choices = np.where(context[:, 5] > 0, 4, 1)[None].repeat(3, axis=0)
-    dep = ev.context_dependence(choices, context)
+    dep = summary.context_dependence(choices, context)
     assert dep["feature"] == 5 and dep["off_modal_share"] > 0.3
     assert dep["shares_by_bin"][0][1] == 1.0 and dep["shares_by_bin"][2][4] == 1.0
 

@@ -13,7 +13,8 @@ compilation, progress lines, Ctrl-C and files of `python -m train.dqn`):
 2. `DIR/fixed/`: baseline (b), one receiver per fixed case x seed x scenario, at
    `--fixed-iterations` (one case is learnt in fewer iterations; train/README.md).
 
-Then the evaluation (`train.agents.intent_choice.evaluate`) writes `DIR/eval.json`,
+Then the evaluation (`train.agents.intent_choice.evaluate`, `.summary`, `.report`) writes
+`DIR/eval.json`,
 `DIR/intent_choice.md` (the tables), `DIR/choices.png` (the chosen cases per omega, the
 objective against the baselines, the choice against the start), `DIR/sender_learning.png`
 (the cases chosen during training), `DIR/trajectory.png` (one start's episode under the
@@ -39,6 +40,7 @@ import numpy as np
 
 from train import compile_cache
 from train.agents.intent_choice import evaluate as ev
+from train.agents.intent_choice import report, summary
 from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.intent_choice.env import IntentChoice
 from train.agents.intent_choice.train import Trainer
@@ -146,9 +148,9 @@ def rebuild_report(out: Path, log=print) -> int:
     phases_in_order = list(dict.fromkeys(run["phase"] for run in evaluation["runs"]))
     checkpoints = [load_checkpoint(out / name / "checkpoint.msgpack") for name in phases_in_order]
     params = jax.tree.map(lambda *xs: np.concatenate(xs), *[c.params for c in checkpoints])
-    evaluation["summary"] = ev.summarise(evaluation)
+    evaluation["summary"] = summary.summarise(evaluation)
     _write_json(out / "eval.json", evaluation)
-    log(ev.write_report(out, evaluation, params))
+    log(report.write_report(out, evaluation, params))
     log(f"rebuilt {out}/intent_choice.md and its figures")
     return 0
 
@@ -261,11 +263,11 @@ def main(argv: list[str] | None = None) -> int:
             evaluation["status"] = status
             joint = results[0][1]
             if joint.metrics is not None:
-                evaluation["training_choices"] = ev.training_choices(joint.metrics, joint.runs)
+                evaluation["training_choices"] = summary.training_choices(joint.metrics, joint.runs)
             _write_json(out / "eval.json", evaluation)
-            report = ev.write_report(out, evaluation, params)
+            report_text = report.write_report(out, evaluation, params)
             timing["eval_s"] = time.perf_counter() - start
-            log(report)
+            log(report_text)
         except KeyboardInterrupt:
             log("evaluation interrupted; the checkpoints and metrics are kept")
             status += ", evaluation interrupted"

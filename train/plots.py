@@ -127,7 +127,7 @@ def _case_colours(count: int):
 
 
 def intent_choice_figure(path: Path, summary: dict[str, Any], cases: Sequence[str]) -> Path:
-    """The sender's learned choice per omega (`train.agents.intent_choice.evaluate`'s
+    """The sender's learned choice per omega (`train.agents.intent_choice.summary`'s
     summary; its first scenario): (left) how often each case is chosen; (middle) the
     objective of the learned choice, the paper's random intent and every fixed case, with
     95 % CIs over seeds; (right) the choices per tercile of the start value they depend on

@@ -9,8 +9,11 @@ with the receiver.
 - `config.py`: `IntentChoiceConfig`, the receiver's PQN config and the bandit's numbers;
 - `train.py`: the joint loop (`Trainer`): a PQN iteration of the receiver, then a bandit
   update, one scan vmapped over runs;
-- `evaluate.py`: the evaluation that answers the question (choices, returns and crash rates
-  against the baselines, the highway-env cross-check, the tables and figures).
+- `evaluate.py`: the evaluation's episodes (every run on the same jittered starts, each with
+  its sender's case) and the highway-env cross-check;
+- `summary.py`: its figures over seeds (choices, returns and crash rates against the
+  baselines with CIs, whether the best case depends on the start, the targets);
+- `report.py`: the tables (`intent_choice.md`) and figures.
 
 The CLI is `python -m train.intent_choice`.
 """

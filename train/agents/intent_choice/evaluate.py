@@ -13,30 +13,17 @@ there (`learn`: argmax of the bandit's objective for the start's context; `fixed
 `env.PAPER_CASE_PROBABILITIES`), the receiver greedy (argmax Q), one episode each, in the JAX
 env. Per episode: both cars' returns (reward units) and crashes.
 
-Per scenario and omega (`summarise`), over seeds (each seed's mean over the starts is one
-sample; 95 % bootstrap intervals, `train.stats`):
-- the learned choice: how often it picks each case (overall, and against the context: the
-  tercile of the one start offset whose bins' choices differ most, by mutual information),
-  the sender's, the receiver's and the joint return (sender + omega receiver, the objective),
-  AV 1's and AV 2's crash rates;
-- (a) the paper's setting; (b) every fixed case; (c) the best fixed case, chosen on
-  `validation_starts` other starts (a second evaluation key) by the mean objective over seeds,
-  and, for comparison, the best on the evaluation starts themselves (chosen on the data it is
-  scored on: biased upwards by the noise of the 10 means it maximises over);
-- whether the best case depends on the start: the per-start best fixed case against the single
-  best, cross-validated over the seeds (chosen on half of them, scored on the other half,
-  both ways), so that the maximum's upward bias cancels.
-
 Cross-check: the first `reference_starts` starts of every `learn` and `paper` run again in
 highway-env (`jaxmerge.reference.IntentMergeEnv`, the start as an explicit `Scenario`, the
 Q-network in numpy), each with the case its JAX episode had; their returns are compared with
 the JAX episodes'.
+
+The figures over seeds: `summary.py`; the tables and figures: `report.py`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -46,22 +33,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
-from train import stats
 from train.agents.intent_choice import bandit
 from train.agents.intent_choice.env import PAPER_CASE_PROBABILITIES, IntentChoice, context_of
+from train.agents.intent_choice.summary import CONTEXT_LABELS, summarise
 from train.evaluation import CASE_LABELS, greedy_episode
 from train.networks import numpy_q_values
 
 FIELDS = ("sender_return", "receiver_return", "sender_crashed", "receiver_crashed", "length",
           "merged")
-HUMAN_LABELS = tuple(f"human {i + 1} ({'left' if lane % 2 == 0 else 'right'} lane, {s:g} m)"
-                     for i, (lane, s, _) in enumerate(sc.HUMAN_STARTS))
-CONTEXT_LABELS = tuple(f"{h}: start offset" for h in HUMAN_LABELS) + tuple(
-    f"{h}: speed offset" for h in HUMAN_LABELS)
-BIN_EDGES = (-1.0 / 3.0, 1.0 / 3.0)  # terciles of a context value in [-1, 1]
-BIN_LABELS = ("low (< -1/3)", "middle", "high (> 1/3)")
-
-
 @dataclasses.dataclass(frozen=True)
 class ChoiceEvalConfig:
     """Attributes:
@@ -210,7 +189,8 @@ def reference_episode(env, q_params, scenario: sc.Scenario, max_steps: int = sc.
     return out
 
 
-def _run_params(params, index: int):
+def run_params_of(params, index: int):
+    """Run `index`'s slice of run-stacked params (leaves (R, ...) -> (...)), as numpy."""
     return jax.tree.map(lambda x: np.asarray(x[index]), params)
 
 
@@ -230,7 +210,7 @@ def cross_check(params, runs: Sequence[dict], cases: dict[int, np.ndarray],
     env = IntentMergeEnv()
     rows = []
     for r, run_cases in cases.items():
-        receiver = _run_params(params, r)["receiver"]
+        receiver = run_params_of(params, r)["receiver"]
         for s in range(min(num_starts, len(run_cases))):
             case = int(run_cases[s])
             scenario = start_scenario(starts["s"][s], starts["speed"][s], case, runs[r]["sharing"])
@@ -373,456 +353,3 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
 
 
 # ------------------------------------------------------------------------------ summaries
-def _interval(values) -> dict[str, float]:
-    values = np.asarray(values, np.float64)
-    ci = stats.mean_ci(values)
-    return {"mean": ci.estimate, "low": ci.low, "high": ci.high, "method": ci.method,
-            "seeds": int(values.size)}
-
-
-def _per_seed(fields: dict[str, np.ndarray], omega: float) -> dict[str, float]:
-    """One run's means over its episodes (any leading shape): returns, objective, crashes."""
-    sender = np.asarray(fields["sender_return"], np.float64)
-    receiver = np.asarray(fields["receiver_return"], np.float64)
-    return {"sender_return": float(sender.mean()), "receiver_return": float(receiver.mean()),
-            "objective": float((sender + omega * receiver).mean()),
-            "receiver_crash_rate": float(np.mean(fields["receiver_crashed"])),
-            "sender_crash_rate": float(np.mean(fields["sender_crashed"]))}
-
-
-def _paper_per_seed(fields: dict[str, np.ndarray], omega: float) -> dict[str, float]:
-    """The paper runs' expectations under its random intent: each case's mean over the
-    starts, weighted by `PAPER_CASE_PROBABILITIES`."""
-    per_case = [_per_seed({k: v[c] for k, v in fields.items()}, omega)
-                for c in range(bandit.NUM_ARMS)]
-    return {k: float(sum(p * row[k] for p, row in zip(PAPER_CASE_PROBABILITIES, per_case,
-                                                          strict=True))) for k in per_case[0]}
-
-
-METRICS = ("objective", "sender_return", "receiver_return", "receiver_crash_rate",
-           "sender_crash_rate")
-
-
-def _group(values: list[dict[str, float]]) -> dict[str, Any]:
-    return {k: _interval([v[k] for v in values]) for k in METRICS}
-
-
-def _mutual_information(bins: np.ndarray, choices: np.ndarray) -> float:
-    """I(bin; choice) in bits, from the empirical joint distribution."""
-    joint = np.zeros((len(BIN_LABELS), bandit.NUM_ARMS))
-    np.add.at(joint, (bins, choices), 1.0)
-    joint /= joint.sum()
-    outer = joint.sum(1, keepdims=True) * joint.sum(0, keepdims=True)
-    nonzero = joint > 0
-    return float(np.sum(joint[nonzero] * np.log2(joint[nonzero] / outer[nonzero])))
-
-
-def context_dependence(choices: np.ndarray, context: np.ndarray) -> dict[str, Any]:
-    """How the learned choices (seeds, S) depend on the start (context (S, 8)): per context
-    value, the mutual information between its tercile and the choice (pooled over seeds); for
-    the one with the most, the choice shares per tercile; and the share of (seed, start)
-    pairs whose choice is not their seed's most frequent one."""
-    bins = np.digitize(context, BIN_EDGES)  # (S, 8) in 0..2
-    info = [_mutual_information(np.broadcast_to(bins[:, j], choices.shape).ravel(),
-                                choices.ravel()) for j in range(context.shape[1])]
-    best = int(np.argmax(info))
-    shares = []
-    for b in range(len(BIN_LABELS)):
-        picked = choices[:, bins[:, best] == b]
-        counts = np.bincount(picked.ravel(), minlength=bandit.NUM_ARMS)
-        shares.append((counts / max(picked.size, 1)).tolist())
-    modal = np.array([np.bincount(row, minlength=bandit.NUM_ARMS).argmax() for row in choices])
-    return {"mutual_information_bits": info, "feature": best,
-            "feature_label": CONTEXT_LABELS[best], "bins": list(BIN_LABELS),
-            "shares_by_bin": shares,
-            "off_modal_share": float(np.mean(choices != modal[:, None])),
-            "modal_case_per_seed": [CASE_LABELS[m] for m in modal]}
-
-
-def start_dependence(objective: np.ndarray) -> dict[str, float]:
-    """Does the best fixed case depend on the start? objective (cases, seeds, S): each fixed
-    case's objective per seed and start. The per-start best case is chosen on half of the
-    seeds and scored on the other half (both ways, averaged), and so is the single best case;
-    returns their scores and the gain of the per-start choice (> 0: the start matters)."""
-    num_seeds = objective.shape[1]
-    if num_seeds < 2:
-        return {"per_start_best": math.nan, "single_best": math.nan, "gain": math.nan}
-    halves = (np.arange(num_seeds) < num_seeds // 2, np.arange(num_seeds) >= num_seeds // 2)
-    per_start, single = [], []
-    for pick, score in (halves, halves[::-1]):
-        chosen_on = objective[:, pick].mean(1)  # (cases, S)
-        scored_on = objective[:, score].mean(1)
-        starts = np.arange(objective.shape[2])
-        per_start.append(scored_on[chosen_on.argmax(0), starts].mean())
-        single.append(scored_on[chosen_on.mean(1).argmax()].mean())
-    return {"per_start_best": float(np.mean(per_start)), "single_best": float(np.mean(single)),
-            "gain": float(np.mean(per_start) - np.mean(single))}
-
-
-def summarise(evaluation: dict[str, Any]) -> dict[str, Any]:
-    """Per scenario and omega: the learned choice against the baselines (module docstring),
-    and the targets' check. Reads only `evaluation`'s JSON-ready fields, so a stored eval.json
-    can be summarised again."""
-    runs = evaluation["runs"]
-    episodes = {int(r): {k: np.asarray(v) for k, v in f.items()}
-                for r, f in evaluation["episodes"].items()}
-    paper_episodes = {int(r): {k: np.asarray(v) for k, v in f.items()}
-                      for r, f in evaluation["paper_episodes"].items()}
-    validation = {int(r): {k: np.asarray(v) for k, v in f.items()}
-                  for r, f in evaluation["validation_episodes"].items()}
-    played = {int(r): np.asarray(c) for r, c in evaluation["cases_played"].items()}
-    context = np.asarray(evaluation["starts"]["context"])
-    omegas = sorted({run["omega"] for run in runs if run["mode"] == "learn"})
-    out: dict[str, Any] = {}
-    for sharing in sorted({bool(run["sharing"]) for run in runs}, reverse=True):
-        scenario: dict[str, Any] = {"omegas": {}}
-        mine = [i for i, run in enumerate(runs) if bool(run["sharing"]) == sharing]
-        fixed = {k: [i for i in mine if runs[i]["mode"] == "fixed" and runs[i]["case"] == k]
-                 for k in range(bandit.NUM_ARMS)}
-        fixed = {k: v for k, v in fixed.items() if v}
-        paper = [i for i in mine if runs[i]["mode"] == "paper"]
-        for omega in omegas:
-            row: dict[str, Any] = {"omega": omega}
-            learned = [i for i in mine if runs[i]["mode"] == "learn" and runs[i]["omega"] == omega]
-            if learned:
-                choices = np.stack([played[i] for i in learned])
-                counts = np.bincount(choices.ravel(), minlength=bandit.NUM_ARMS)
-                row["learned"] = _group([_per_seed(episodes[i], omega) for i in learned])
-                row["choice_shares"] = (counts / counts.sum()).tolist()
-                row["context"] = context_dependence(choices, context)
-            if paper:
-                row["paper"] = _group([_paper_per_seed(paper_episodes[i], omega) for i in paper])
-                # Every case played by the paper's receiver (trained on random intents).
-                row["paper_by_case"] = {
-                    CASE_LABELS[c]: _group([_per_seed({k: v[c] for k, v in
-                                                       paper_episodes[i].items()}, omega)
-                                            for i in paper]) for c in range(bandit.NUM_ARMS)}
-            if fixed:
-                row["fixed"] = {CASE_LABELS[k]: _group([_per_seed(episodes[i], omega) for i in v])
-                                for k, v in fixed.items()}
-                means = {k: row["fixed"][CASE_LABELS[k]]["objective"]["mean"] for k in fixed}
-                row["best_fixed_on_evaluation"] = CASE_LABELS[max(means, key=means.get)]
-                if validation:
-                    chosen = {k: np.mean([_per_seed(validation[i], omega)["objective"]
-                                          for i in v]) for k, v in fixed.items()}
-                    row["best_fixed"] = CASE_LABELS[max(chosen, key=chosen.get)]
-                    row["best_fixed_chosen_on"] = "validation starts"
-                else:
-                    row["best_fixed"] = row["best_fixed_on_evaluation"]
-                    row["best_fixed_chosen_on"] = "evaluation starts"
-                if len({len(v) for v in fixed.values()}) == 1 and len(fixed) > 1:
-                    objective = np.stack([np.stack([
-                        episodes[i]["sender_return"] + omega * episodes[i]["receiver_return"]
-                        for i in v]) for v in fixed.values()])
-                    row["start_dependence"] = start_dependence(objective)
-            row["targets"] = targets(row, learned_runs=[_per_seed(episodes[i], omega)
-                                                        for i in learned] if learned else None,
-                                     paper_runs=[_paper_per_seed(paper_episodes[i], omega)
-                                                 for i in paper] if paper else None)
-            scenario["omegas"][str(omega)] = row
-        out["sharing" if sharing else "no_sharing"] = scenario
-    return out
-
-
-TOLERANCE = 0.05  # the learned objective within 5 % of the best fixed case's
-# The per-start best fixed case must beat the single best by more than this share of its
-# objective for "the best case depends on the start": the split-half gains of a start-
-# independent problem are of the order of the seeds' noise (+-0.02 at 10 seeds here, 0.5 %).
-START_DEPENDENCE_MARGIN = 0.01
-
-
-def targets(row: dict[str, Any], learned_runs, paper_runs) -> dict[str, Any]:
-    """The issue's targets for one omega (point estimates, with the difference's 95 % CI
-    where it says more): the learned objective >= the paper setting's; within 5 % of the best
-    fixed case's (chosen on the validation starts); above every fixed case's where the best
-    case depends on the start (a cross-validated gain above `START_DEPENDENCE_MARGIN` of the
-    single best's objective); crash rates no worse than the paper setting's."""
-    if "learned" not in row:
-        return {}
-    learned = row["learned"]
-    out: dict[str, Any] = {}
-    if "paper" in row:
-        diff = stats.difference_ci([r["objective"] for r in learned_runs],
-                                   [r["objective"] for r in paper_runs])
-        out["objective_minus_paper"] = {"mean": diff.estimate, "low": diff.low,
-                                        "high": diff.high}
-        out["at_least_paper"] = learned["objective"]["mean"] >= row["paper"]["objective"]["mean"]
-        for who in ("receiver", "sender"):
-            name = f"{who}_crash_rate"
-            out[f"{who}_crashes_no_worse_than_paper"] = (
-                learned[name]["mean"] <= row["paper"][name]["mean"])
-    if "best_fixed" in row:
-        best = row["fixed"][row["best_fixed"]]["objective"]["mean"]
-        out["best_fixed_objective"] = best
-        out["within_5_percent_of_best_fixed"] = (
-            learned["objective"]["mean"] >= best - TOLERANCE * abs(best))
-        top = max(group["objective"]["mean"] for group in row["fixed"].values())
-        dependence = row.get("start_dependence", {})
-        depends = dependence.get("gain", 0.0) > START_DEPENDENCE_MARGIN * abs(
-            dependence.get("single_best", 0.0))
-        out["best_case_depends_on_start"] = bool(depends)
-        out["above_every_fixed_case"] = learned["objective"]["mean"] > top
-    return out
-
-
-# ------------------------------------------------------------------------------ the report
-def _ci(interval: dict[str, float], scale: float = 1.0, digits: int = 2) -> str:
-    """"m [lo, hi]" of an `_interval` dict."""
-    m, lo, hi = (scale * interval[k] for k in ("mean", "low", "high"))
-    if math.isnan(lo):
-        return f"{m:.{digits}f}"
-    return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
-
-
-def _policy_row(name: str, group: dict[str, Any]) -> str:
-    return (f"| {name} | {_ci(group['objective'])} | {_ci(group['sender_return'])} | "
-            f"{_ci(group['receiver_return'])} | {_ci(group['receiver_crash_rate'], 100, 1)} | "
-            f"{_ci(group['sender_crash_rate'], 100, 1)} |")
-
-
-def _top_choices(shares: Sequence[float], count: int = 3) -> str:
-    order = np.argsort(shares)[::-1]
-    return ", ".join(f"{CASE_LABELS[k]} {100 * shares[k]:.0f} %" for k in order[:count]
-                     if shares[k] > 0)
-
-
-def markdown(evaluation: dict[str, Any]) -> str:
-    """intent_choice.md: the tables of `evaluation["summary"]`, with how they were made."""
-    summary = evaluation["summary"]
-    config = evaluation["config"]
-    seeds = sorted({run["seed"] for run in evaluation["runs"]})
-    lines = [
-        "# The sender chooses its intent: which intent to share, per omega",
-        "",
-        f"{len(seeds)} seeds; every run evaluated on the same {config['num_starts']} jittered "
-        "starts (the evaluation's own key); objective = sender's return + omega x receiver's "
-        "return; mean over seeds [95 % bootstrap CI over seeds, `train.stats.mean_ci`]; "
-        "returns in reward units per episode; crash % = share of episodes.",
-    ]
-    for scenario, block in summary.items():
-        title = "with intent sharing" if scenario == "sharing" else "without intent sharing"
-        rows = list(block["omegas"].values())
-        lines += ["", f"## {title.capitalize()}", "", "### What the sender learns", "",
-                  "| omega | most chosen cases (share of seed x start pairs) | each seed's most "
-                  "frequent case | pairs off their seed's most frequent case | the start value "
-                  "the choice depends on most (mutual information) |", "|---|---|---|---|---|"]
-        for row in rows:
-            if "learned" not in row:
-                continue
-            ctx = row["context"]
-            per_seed = {c: ctx["modal_case_per_seed"].count(c)
-                        for c in dict.fromkeys(ctx["modal_case_per_seed"])}
-            lines.append(
-                f"| {row['omega']:g} | {_top_choices(row['choice_shares'])} | "
-                + ", ".join(f"{c} ({n})" for c, n in per_seed.items())
-                + f" | {100 * ctx['off_modal_share']:.1f} % | {ctx['feature_label']} "
-                f"({max(ctx['mutual_information_bits']):.3f} bits) |")
-        lines += ["", "### The learned choice against the baselines", "",
-                  "| omega | policy | objective | sender's return | receiver's return | "
-                  "AV 1 crash % | AV 2 crash % |", "|---|---|---|---|---|---|---|"]
-        for row in rows:
-            omega = f"{row['omega']:g}"
-            if "learned" in row:
-                lines.append(_policy_row(f"{omega} | **learned choice**", row["learned"]))
-            if "paper" in row:
-                lines.append(_policy_row(f"{omega} | (a) paper: intent at random",
-                                         row["paper"]))
-            if "best_fixed" in row:
-                best = row["best_fixed"]
-                lines.append(_policy_row(f"{omega} | (c) best fixed case, {best} (chosen on "
-                                         f"the {row['best_fixed_chosen_on']})",
-                                         row["fixed"][best]))
-                other = row["best_fixed_on_evaluation"]
-                if other != best:
-                    lines.append(_policy_row(f"{omega} | best fixed case on the evaluation "
-                                             f"starts, {other} (optimistic)",
-                                             row["fixed"][other]))
-        if rows and "paper_by_case" in rows[0]:
-            omegas = [row["omega"] for row in rows]
-            lines += ["", "### Every case with the paper's receiver (trained on random intents)",
-                      "", "| case | sender's return | receiver's return | "
-                      + " | ".join(f"objective, omega {w:g}" for w in omegas) + " |",
-                      "|---|---|---|" + "---|" * len(omegas)]
-            for label, group in rows[0]["paper_by_case"].items():
-                lines.append(f"| {label} | {_ci(group['sender_return'])} | "
-                             f"{_ci(group['receiver_return'])} | " + " | ".join(
-                                 _ci(row["paper_by_case"][label]["objective"]) for row in rows)
-                             + " |")
-        if rows and "fixed" in rows[0]:
-            omegas = [row["omega"] for row in rows]
-            lines += ["", "### (b) Every fixed case, its own receiver", "",
-                      "| case | sender's return | receiver's return | "
-                      + " | ".join(f"objective, omega {w:g}" for w in omegas)
-                      + " | AV 1 crash % | AV 2 crash % |",
-                      "|---|---|---|" + "---|" * len(omegas) + "---|---|"]
-            for label, group in rows[0]["fixed"].items():
-                objectives = [_ci(row["fixed"][label]["objective"]) for row in rows]
-                lines.append(f"| {label} | {_ci(group['sender_return'])} | "
-                             f"{_ci(group['receiver_return'])} | " + " | ".join(objectives)
-                             + f" | {_ci(group['receiver_crash_rate'], 100, 1)} | "
-                             f"{_ci(group['sender_crash_rate'], 100, 1)} |")
-            lines += ["", "### Does the best fixed case depend on the start?", "",
-                      "Each start's best fixed case against the single best one, both chosen "
-                      "on half of the seeds and scored on the other half (both ways): a gain "
-                      f"above {100 * START_DEPENDENCE_MARGIN:g} % of the single best's objective "
-                      "says the best case differs from start to start beyond the seeds' "
-                      "noise.", "", "| omega | single best | per-start best | gain |",
-                      "|---|---|---|---|"]
-            for row in rows:
-                dep = row.get("start_dependence")
-                if dep:
-                    lines.append(f"| {row['omega']:g} | {dep['single_best']:.3f} | "
-                                 f"{dep['per_start_best']:.3f} | {dep['gain']:+.3f} |")
-        learned_rows = [row for row in rows if "learned" in row]
-        if learned_rows:
-            ctx0 = learned_rows[0]["context"]
-            lines += ["", "### The choice against the start", "",
-                      "Per omega, the start value whose terciles' choices differ most (mutual "
-                      "information, pooled over seeds), and the choices in each tercile.", "",
-                      "| omega | start value | " + " | ".join(ctx0["bins"]) + " |",
-                      "|---|---|" + "---|" * len(ctx0["bins"])]
-            for row in learned_rows:
-                ctx = row["context"]
-                lines.append(f"| {row['omega']:g} | {ctx['feature_label']} | "
-                             + " | ".join(_top_choices(s, 2) for s in ctx["shares_by_bin"])
-                             + " |")
-            lines += ["", "### Targets", "",
-                      "| omega | learned >= paper (difference [95 % CI]) | within 5 % of the "
-                      "best fixed case | best case depends on the start / learned above every "
-                      "fixed case | AV 1 crashes <= paper | AV 2 crashes <= paper |",
-                      "|---|---|---|---|---|---|"]
-            for row in learned_rows:
-                t = row["targets"]
-
-                def yes(key, t=t):
-                    return "n/a" if key not in t else ("yes" if t[key] else "**no**")
-                diff = t.get("objective_minus_paper")
-                diff_text = (f" ({diff['mean']:+.3f} [{diff['low']:+.3f}, {diff['high']:+.3f}])"
-                             if diff else "")
-                lines.append(
-                    f"| {row['omega']:g} | {yes('at_least_paper')}{diff_text} | "
-                    f"{yes('within_5_percent_of_best_fixed')} | "
-                    f"{yes('best_case_depends_on_start')} / "
-                    + (yes("above_every_fixed_case") if t.get("best_case_depends_on_start")
-                       else "not required") + " | "
-                    f"{yes('receiver_crashes_no_worse_than_paper')} | "
-                    f"{yes('sender_crashes_no_worse_than_paper')} |")
-    reference = evaluation.get("reference")
-    if reference and reference.get("episodes"):
-        lines += ["", "## The same policies in highway-env", "",
-                  f"{reference['count']} episodes (the first {config['reference_starts']} "
-                  "starts of every learning and paper run, each with its JAX episode's case): "
-                  f"same action sequence in {100 * reference['same_actions_share']:.0f} %, "
-                  f"same crashes in {100 * reference['same_crashes_share']:.0f} %; |JAX - "
-                  f"highway-env| of the receiver's return: median "
-                  f"{reference['median_abs_receiver_difference']:.1e}, max "
-                  f"{reference['max_abs_receiver_difference']:.1e}; of the sender's: max "
-                  f"{reference['max_abs_sender_difference']:.1e}."]
-    lines += ["", "How: the learned sender picks the case with the largest predicted objective "
-              "for each start's context (greedy, no exploration); the paper runs play every "
-              "case of every start, weighted as the paper draws them (IDLE 1/4, each other case "
-              "1/12); each fixed case is played by the receiver trained for it; (c) is chosen "
-              "by the mean objective over seeds on the validation starts (another key), so "
-              "its row is not biased by the choice; the 'optimistic' row is chosen on the "
-              "evaluation starts themselves. Crash rates: each seed's share of episodes, then "
-              "the mean over seeds."]
-    return "\n".join(lines) + "\n"
-
-
-def trajectory_panels(evaluation: dict[str, Any], params) -> list[list[dict]] | None:
-    """The trajectory picture's panels: one start of one seed, replayed in highway-env under
-    the most selfish omega's learned choice, the most cooperative one's (a seed whose two
-    senders differ in their most frequent case, on a start where each plays it), and the
-    cooperative omega's best fixed case with its own receiver; each up to AV 1's merge (its
-    end without one)."""
-    from jaxmerge.reference import IntentMergeEnv
-
-    runs = evaluation["runs"]
-    learned = [r for r in runs if r["mode"] == "learn"]
-    if not learned:
-        return None
-    omegas = sorted({r["omega"] for r in learned})
-    low, high = omegas[0], omegas[-1]
-    played = {int(k): np.asarray(v) for k, v in evaluation["cases_played"].items()}
-    starts = evaluation["starts"]
-    def modal(run):
-        return int(np.bincount(played[run], minlength=bandit.NUM_ARMS).argmax())
-
-    # A seed whose selfish and cooperative senders differ in their most frequent case (else
-    # in any case), and a start where each plays its most frequent one (else where they differ).
-    candidates = []  # (rank, sharing, seed, (selfish run, cooperative run), start)
-    for sharing in (True, False):
-        for seed in sorted({r["seed"] for r in learned}):
-            pair = [next((r["run"] for r in learned if r["seed"] == seed and r["omega"] == w
-                          and bool(r["sharing"]) == sharing), None) for w in (low, high)]
-            if None in pair:
-                continue
-            typical = np.nonzero((played[pair[0]] == modal(pair[0]))
-                                 & (played[pair[1]] == modal(pair[1])))[0]
-            differ = np.nonzero(played[pair[0]] != played[pair[1]])[0]
-            if modal(pair[0]) != modal(pair[1]) and typical.size:
-                candidates.append((0, sharing, seed, pair, int(typical[0])))
-            elif differ.size:
-                candidates.append((1, sharing, seed, pair, int(differ[0])))
-            else:
-                candidates.append((2, sharing, seed, pair, 0))
-    _, sharing, seed, (selfish, cooperative), start = min(candidates, key=lambda c: c[0])
-    episodes = [(f"omega {low:g}, learned", selfish, int(played[selfish][start])),
-                (f"omega {high:g}, learned", cooperative, int(played[cooperative][start]))]
-    best = evaluation.get("summary", {}).get("sharing" if sharing else "no_sharing", {}).get(
-        "omegas", {}).get(str(high), {}).get("best_fixed")
-    if best is not None:  # the cooperative omega's best fixed case, with its own receiver
-        case = CASE_LABELS.index(best)
-        run = next((r["run"] for r in runs if r["mode"] == "fixed" and r["case"] == case
-                    and r["seed"] == seed and bool(r["sharing"]) == sharing), None)
-        if run is not None:
-            episodes.append((f"omega {high:g}, best fixed case (own receiver)", run, case))
-    env = IntentMergeEnv()
-    row = []
-    for label, run, case in episodes:
-        scenario = start_scenario(starts["s"][start], starts["speed"][start], case, sharing)
-        episode = reference_episode(env, _run_params(params, run)["receiver"], scenario,
-                                    frames=True)
-        end = episode["merge_step"] + 1 if episode["merge_step"] >= 0 else episode["length"] + 1
-        outcome = (f"AV 1 merges at step {episode['merge_step']}" if episode["merge_step"] >= 0
-                   else "no merge") + (", AV 1 crashes" if episode["receiver_crashed"] else "")
-        row.append({"title": f"{label}: {CASE_LABELS[case]}; {outcome}; returns AV 2 "
-                             f"{episode['sender_return']:.2f}, AV 1 "
-                             f"{episode['receiver_return']:.2f} (seed {seed}, start {start})",
-                    **{k: episode[k][:end] for k in ("positions", "headings", "crashed")}})
-    env.close()
-    return [[panel] for panel in row]
-
-
-def training_choices(metrics: dict[str, np.ndarray], runs: Sequence[dict]) -> dict[str, list]:
-    """{group label: (T, NUM_ARMS) finished training episodes per iteration and case, summed
-    over the group's runs} of the learning runs, from a phase's per-iteration metrics."""
-    counts = np.asarray(metrics["case_counts"])  # (R, T, NUM_ARMS)
-    learned = [(i, r) for i, r in enumerate(runs) if r["mode"] == "learn"]
-    groups = list(dict.fromkeys((r["group"], bool(r["sharing"])) for _, r in learned))
-    return {group + ("" if sharing else ", no sharing"): counts[
-        [i for i, r in learned if (r["group"], bool(r["sharing"])) == (group, sharing)]].sum(
-            0).astype(int).tolist() for group, sharing in groups}
-
-
-def write_report(out, evaluation: dict[str, Any], params) -> str:
-    """intent_choice.md, choices.png, sender_learning.png (from `evaluation`'s
-    "training_choices", where present), trajectory.png; returns a short text summary."""
-    from pathlib import Path
-
-    from jaxmerge import render
-    from train import plots
-
-    out = Path(out)
-    text = markdown(evaluation)
-    (out / "intent_choice.md").write_text(text)
-    plots.intent_choice_figure(out / "choices.png", evaluation["summary"], list(CASE_LABELS))
-    learning = evaluation.get("training_choices")
-    if learning:
-        plots.sender_learning(out / "sender_learning.png", list(learning.values()),
-                              list(learning), list(CASE_LABELS))
-    panels = trajectory_panels(evaluation, params)
-    if panels is not None:
-        render.figure2(panels).savefig(out / "trajectory.png")
-    return "\n".join(line for line in text.splitlines()
-                     if line.startswith("| ") and "learned choice" in line)
