@@ -100,6 +100,25 @@ def test_contextual_bandit_follows_the_context():
     assert np.mean(chosen[clear] == np.where(x[clear] > 0, 0, 1)) > 0.95
 
 
+def test_restricted_arms_are_never_chosen():
+    """With `allowed`, exploration is uniform over the allowed arms and greedy picks the best
+    of them; with every arm allowed, the draw is the unrestricted one."""
+    allowed = jnp.zeros(bandit.NUM_ARMS, bool).at[jnp.array([1, 4, 7])].set(True)
+    params = bandit.BanditParams(jnp.zeros((bandit.NUM_ARMS, bandit.NUM_FEATURES, 2))
+                                 .at[0, -1, 0].set(5.0).at[4, -1, 0].set(1.0))  # arm 0 best
+    keys = jax.random.split(jax.random.key(2), 3000)
+    context = jnp.zeros(bandit.CONTEXT_DIM)
+    choose = jax.jit(jax.vmap(bandit.choose, in_axes=(0, None, None, None, None, None)))
+    explored = np.asarray(choose(keys, params, context, 0.0, 1.0, allowed))
+    assert set(np.unique(explored)) == {1, 4, 7}
+    np.testing.assert_allclose(np.bincount(explored, minlength=10)[[1, 4, 7]] / 3000, 1 / 3,
+                               atol=0.03)
+    assert np.all(np.asarray(choose(keys, params, context, 0.0, 0.0, allowed)) == 4)
+    assert np.all(np.asarray(choose(keys, params, context, 0.0, 0.0, None)) == 0)
+    np.testing.assert_array_equal(choose(keys, params, context, 0.0, 0.5, None),
+                                  choose(keys, params, context, 0.0, 0.5, bandit.all_arms()))
+
+
 def test_bandit_is_deterministic_and_seeded():
     a, b, c = (bandit_loop(two_arms, seed=s) for s in (0, 0, 1))
     np.testing.assert_array_equal(a.params.weights, b.params.weights)
@@ -141,6 +160,10 @@ def test_modes_draw_as_documented(env):
 
     np.testing.assert_allclose(shares(env.params("paper")), PAPER_CASE_PROBABILITIES, atol=0.03)
     np.testing.assert_allclose(shares(env.params("learn", omega=0.5)), 0.1, atol=0.03)
+    restricted = env.run_params({"sharing": True, "mode": "learn", "omega": 0.5,
+                                 "cases": "LANE_LEFT@220+SLOWER@160"})
+    np.testing.assert_allclose(shares(restricted)[[1, 7]], 0.5, atol=0.03)
+    assert shares(restricted)[[1, 7]].sum() == 1.0
     # Greedy (epsilon 0) on an untrained bandit: every arm predicts 0, ties go to case 0.
     greedy = env.params("learn", omega=0.5).replace(epsilon=jnp.float32(0.0))
     assert shares(greedy)[0] == 1.0
@@ -159,6 +182,10 @@ def test_params_refuse_bad_runs(env):
         env.params("fixed")
     with pytest.raises(ValueError, match="mode"):
         env.params("random")
+    with pytest.raises(ValueError, match="learning sender only"):
+        env.params("paper", cases=[0, 1])
+    with pytest.raises(ValueError, match="non-empty list"):
+        env.params("learn", omega=0.5, cases=[10])
     with pytest.raises(ValueError, match="select_every"):
         IntentChoiceConfig(receiver=PQNConfig(select_every=10))
 
@@ -301,6 +328,7 @@ def test_start_scenario_is_the_jittered_start():
     (["--omega", "1.5"], "--omega takes distinct numbers in [0, 1]"),
     (["--seeds", "0"], "--seeds takes a count"),
     (["--forgetting", "2"], "forgetting must lie in [0, 1]"),
+    (["--cases", "IDLE,FASTER@200"], "--cases takes distinct comma-separated cases"),
 ])
 def test_bad_input_is_a_one_line_error(args, message):
     proc = subprocess.run([sys.executable, "-m", "train.intent_choice", *args],

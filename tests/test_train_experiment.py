@@ -11,7 +11,7 @@ from test_train_toy_env import ChainEnv
 
 from train.agents.dqn.config import DQNConfig
 from train.checkpoint import load_checkpoint
-from train.experiment import ExperimentConfig, run_experiment
+from train.experiment import CSV_COLUMNS, ExperimentConfig, run_experiment, write_metrics_csv
 
 CONFIG = DQNConfig(hidden_sizes=(32, 32), buffer_size=800, learning_starts=80, batch_size=16,
                    target_update_interval=32, total_steps=4 * 200, n_envs=4)
@@ -78,3 +78,15 @@ def test_complete_run_writes_every_file(tmp_path):
     assert np.isfinite(returns[-3:]).all()
     timing = json.loads((tmp_path / "run.json").read_text())["timing"]
     assert timing["compile_s"] > 0 and timing["env_steps_per_s"] > 0
+
+
+def test_metrics_csv_holds_every_variant_key(tmp_path):
+    """Runs whose variants carry different keys: every key a column, blank where a run has
+    none."""
+    runs = [{"run": 0, "seed": 0, "sharing": True, "mode": "learn", "cases": "IDLE+FASTER@190"},
+            {"run": 1, "seed": 0, "sharing": True, "mode": "paper"}]
+    row = {k: 0 for k in CSV_COLUMNS[3:]}
+    write_metrics_csv(tmp_path / "m.csv", runs, [[row], [row]])
+    rows = list(csv.DictReader((tmp_path / "m.csv").open()))
+    assert [r["mode"] for r in rows] == ["learn", "paper"]
+    assert [r["cases"] for r in rows] == ["IDLE+FASTER@190", ""]

@@ -180,7 +180,8 @@ def _last_score(scores: np.ndarray | None, run: int, sl: slice) -> float:
 def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]]) -> Path:
     """`CSV_COLUMNS`, with the runs' variant keys after run/seed/sharing and a learner's
     `episode_metrics` columns at the end."""
-    variant_keys = [k for k in runs[0] if k not in CSV_COLUMNS]
+    # The union over the runs (a variant may carry a key the others lack: left blank there).
+    variant_keys = list(dict.fromkeys(k for run in runs for k in run if k not in CSV_COLUMNS))
     extra = [k for k in rows[0][0] if k not in CSV_COLUMNS] if rows and rows[0] else []
     fieldnames = (*CSV_COLUMNS[:3], *variant_keys, *CSV_COLUMNS[3:], *extra)
     with path.open("w", newline="") as f:
@@ -190,7 +191,7 @@ def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]]) 
             for row in run_rows:
                 writer.writerow({"run": run["run"], "seed": run["seed"],
                                  "sharing": int(run["sharing"]),
-                                 **{k: run[k] for k in variant_keys}, **row})
+                                 **{k: run.get(k, "") for k in variant_keys}, **row})
     return path
 
 

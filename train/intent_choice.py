@@ -2,6 +2,7 @@
 question Q3), learned jointly with the receiver, against the baselines; writes the answer.
 
     python -m train.intent_choice --omega 0,0.5,1 --seeds 10 --out train/results/intent_choice
+    python -m train.intent_choice --cases IDLE,LANE_LEFT@220,FASTER@190,SLOWER@160  # a subset
     python -m train.intent_choice --help
 
 Two training phases, each one jitted, vmapped program over its runs (`train.experiment`: the
@@ -56,7 +57,7 @@ from train.dqn import (
 from train.evaluation import CASE_LABELS
 from train.experiment import ExperimentConfig, _write_json, env_source_hash, run_experiment
 
-__all__ = ["build_parser", "main", "parse_omegas"]
+__all__ = ["build_parser", "main", "parse_cases", "parse_omegas"]
 
 # Iterations of the fixed-case receivers (baseline b): one case is learnt in fewer iterations
 # than ten (measured: train/README.md, "The sender chooses its intent").
@@ -78,6 +79,17 @@ def parse_omegas(text: str) -> tuple[float, ...]:
             f"--omega takes distinct numbers in [0, 1] (0: selfish, 1: fully cooperative), "
             f"got {text!r}")
     return omegas
+
+
+def parse_cases(text: str) -> tuple[str, ...]:
+    """"IDLE,LANE_LEFT@220" -> the distinct case labels (`train.evaluation.CASE_LABELS`)."""
+    labels = tuple(x.strip() for x in text.split(",") if x.strip())
+    unknown = [x for x in labels if x not in CASE_LABELS]
+    if not labels or unknown or len(set(labels)) != len(labels):
+        raise argparse.ArgumentTypeError(
+            f"--cases takes distinct comma-separated cases of {', '.join(CASE_LABELS)}; got "
+            f"{text!r}" + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+    return labels
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -103,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="envs per run (the receivers' PQN preset at this size)")
     parser.add_argument("--iterations", type=_positive, default=None,
                         help="iterations of the joint phase (default: the PQN preset's)")
+    parser.add_argument("--cases", type=parse_cases, default=None,
+                        help="the cases the learning sender may choose from, comma-separated "
+                             "(default: all ten), e.g. IDLE,LANE_LEFT@220,FASTER@190,SLOWER@160"
+                             " (one trigger per intent: the intent vector then names the case)")
     defaults = IntentChoiceConfig()
     parser.add_argument("--sender-epsilon-final", type=float,
                         default=defaults.sender_epsilon_final,
@@ -165,7 +181,8 @@ def phases(args: argparse.Namespace) -> list[dict]:
         config = config.replace(**bandit_numbers)  # ValueError on a number out of range
     if args.iterations is not None:
         config = config.with_iterations(args.iterations)
-    joint = [{"group": f"omega={w:g}", "mode": "learn", "omega": w, "case": None}
+    restricted = {"cases": "+".join(args.cases)} if args.cases else {}
+    joint = [{"group": f"omega={w:g}", "mode": "learn", "omega": w, "case": None, **restricted}
              for w in args.omega] + [{"group": "paper", "mode": "paper", "omega": None,
                                       "case": None}]
     out = [{"name": "joint", "config": config, "variants": joint}]

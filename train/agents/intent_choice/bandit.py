@@ -38,7 +38,8 @@ shrunk towards 0.
 
 Exploration: epsilon-greedy, epsilon linear from `epsilon_initial` to `epsilon_final` over
 the first `exploration_fraction` of the iterations (an explored arm is uniform over the 10);
-greedy: argmax_a Q(phi, a), ties to the lowest index.
+greedy: argmax_a Q(phi, a), ties to the lowest index. A run may restrict the sender to some
+arms (`allowed`, e.g. one trigger per intent): it explores and chooses among them only.
 """
 
 from __future__ import annotations
@@ -118,18 +119,33 @@ def values(params: BanditParams, context: jax.Array, omega: jax.Array) -> jax.Ar
     return predicted[..., 0] + jnp.asarray(omega)[..., None] * predicted[..., 1]
 
 
-def greedy(params: BanditParams, context: jax.Array, omega: jax.Array) -> jax.Array:
-    """(...) int32 argmax_a Q(phi, a) (ties: the lowest case index)."""
-    return jnp.argmax(values(params, context, omega), axis=-1).astype(jnp.int32)
+def all_arms() -> jax.Array:
+    """(NUM_ARMS,) bool, every arm allowed."""
+    return jnp.ones((NUM_ARMS,), bool)
+
+
+def greedy(params: BanditParams, context: jax.Array, omega: jax.Array,
+           allowed: jax.Array | None = None) -> jax.Array:
+    """(...) int32 argmax_a Q(phi, a) over the `allowed` arms ((NUM_ARMS,) bool, default
+    all; ties: the lowest case index)."""
+    q = values(params, context, omega)
+    if allowed is not None:
+        q = jnp.where(allowed, q, -jnp.inf)
+    return jnp.argmax(q, axis=-1).astype(jnp.int32)
 
 
 def choose(key: jax.Array, params: BanditParams, context: jax.Array, omega: jax.Array,
-           epsilon: jax.Array) -> jax.Array:
-    """() int32 epsilon-greedy arm for one context (CONTEXT_DIM,)."""
+           epsilon: jax.Array, allowed: jax.Array | None = None) -> jax.Array:
+    """() int32 epsilon-greedy arm for one context (CONTEXT_DIM,), among the `allowed` arms
+    ((NUM_ARMS,) bool, default all; an explored arm is uniform over them)."""
+    allowed = all_arms() if allowed is None else allowed
     coin_key, arm_key = jax.random.split(key)
     explore = jax.random.uniform(coin_key) < epsilon
-    random_arm = jax.random.randint(arm_key, (), 0, NUM_ARMS, jnp.int32)
-    return jnp.where(explore, random_arm, greedy(params, context, omega))
+    # All arms: `randint`, the draw of the runs recorded before arms could be restricted.
+    random_arm = jnp.where(
+        allowed.all(), jax.random.randint(arm_key, (), 0, NUM_ARMS, jnp.int32),
+        jax.random.choice(arm_key, NUM_ARMS, p=allowed / allowed.sum()).astype(jnp.int32))
+    return jnp.where(explore, random_arm, greedy(params, context, omega, allowed))
 
 
 def epsilon(t: jax.Array, hyper: BanditHyper) -> jax.Array:

@@ -7,7 +7,8 @@ so the existing sender rule executes it and the receiver observes it when sharin
 (zeros otherwise), exactly as in the paper's scenario. How it picks, per run (`params.mode`):
 
 - `LEARN`: epsilon-greedy on the bandit carried in `params.sender` (`bandit.choose`), for
-  the objective own return + `params.omega` x receiver's return;
+  the objective own return + `params.omega` x receiver's return, among `params.allowed`
+  (all ten cases unless a run restricts them);
 - `PAPER`: the paper's training distribution (intent uniform over the four, then its trigger
   uniform over its three: `PAPER_CASE_PROBABILITIES`), the baseline "intent drawn at random";
 - `FIXED`: always `params.case`.
@@ -28,6 +29,7 @@ finished episode's `episode_case` (int), `episode_context` (CONTEXT_DIM,) and
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import flax.struct
@@ -39,6 +41,7 @@ from jaxmerge import IntentMerge
 from jaxmerge import scenario as sc
 from jaxmerge.state import EnvParams, EnvState
 from train.agents.intent_choice import bandit
+from train.evaluation import CASE_LABELS
 
 MODES = ("learn", "paper", "fixed")
 LEARN, PAPER, FIXED = range(len(MODES))
@@ -54,6 +57,14 @@ _HUMAN_SPEED = np.array([v for _, _, v in sc.HUMAN_STARTS])
 # The humans start on a-b lanes, which begin at x = 0: their x is their s along the lane.
 assert all(sc.LANES[lane].x0 == 0.0 and not sc.LANES[lane].sine for lane, _, _ in
            sc.HUMAN_STARTS)
+
+
+def allowed_cases(run: dict[str, Any]) -> list[int] | None:
+    """The case indices a run's sender may choose from: its "cases" ("+"-joined labels of
+    `scenario.CASES`, e.g. "IDLE+LANE_LEFT@220"), or None (all) where it has none."""
+    if not run.get("cases"):
+        return None
+    return [CASE_LABELS.index(label) for label in run["cases"].split("+")]
 
 
 def context_of(state: EnvState) -> jax.Array:
@@ -80,6 +91,8 @@ class ChoiceParams:
             objective (`LEARN`).
         sender: the bandit's parameters (`LEARN`), set by the trainer every iteration.
         epsilon: () float32, the sender's exploration rate (`LEARN`), set likewise.
+        allowed: (NUM_ARMS,) bool, the cases the sender may choose from (`LEARN`; default
+            all ten).
     """
 
     env: EnvParams
@@ -88,6 +101,7 @@ class ChoiceParams:
     omega: jax.Array
     sender: bandit.BanditParams
     epsilon: jax.Array
+    allowed: jax.Array
 
 
 @flax.struct.dataclass
@@ -123,8 +137,9 @@ class IntentChoice:
         return self.params(mode="paper")
 
     def params(self, mode: str = "paper", case: int | None = None, omega: float | None = None,
-               sharing: bool = True) -> ChoiceParams:
-        """One run's params from its description (the bandit untrained, epsilon 1)."""
+               sharing: bool = True, cases: Sequence[int] | None = None) -> ChoiceParams:
+        """One run's params from its description (the bandit untrained, epsilon 1); `cases`
+        (indices into `scenario.CASES`, mode "learn" only) restricts the sender's choice."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if (mode == "fixed") != (case is not None):
@@ -135,23 +150,34 @@ class IntentChoice:
                              f"{case}")
         if omega is not None and not 0.0 <= omega <= 1.0:
             raise ValueError(f"omega must lie in [0, 1], got {omega}")
+        if cases is not None:
+            if mode != "learn":
+                raise ValueError(f"cases restrict a learning sender only (mode {mode!r})")
+            if not cases or not all(0 <= k < bandit.NUM_ARMS for k in cases):
+                raise ValueError(f"cases must be a non-empty list of indices into "
+                                 f"scenario.CASES (0..{bandit.NUM_ARMS - 1}), got {cases}")
+        allowed = (np.ones(bandit.NUM_ARMS, bool) if cases is None
+                   else np.isin(np.arange(bandit.NUM_ARMS), list(cases)))
         return ChoiceParams(
             env=self.env.default_params.replace(sharing=jnp.asarray(bool(sharing))),
             mode=jnp.asarray(MODES.index(mode), jnp.int32),
             case=jnp.asarray(0 if case is None else case, jnp.int32),
             omega=jnp.asarray(0.0 if omega is None else omega, jnp.float32),
-            sender=bandit.init().params, epsilon=jnp.asarray(1.0, jnp.float32))
+            sender=bandit.init().params, epsilon=jnp.asarray(1.0, jnp.float32),
+            allowed=jnp.asarray(allowed))
 
     def run_params(self, run: dict[str, Any]) -> ChoiceParams:
-        """The params of a `train.experiment` run: {"sharing", "mode", "case", "omega"}."""
+        """The params of a `train.experiment` run: {"sharing", "mode", "case", "omega"}, and
+        "cases" (the allowed cases' labels, "+"-joined) where the sender is restricted."""
         return self.params(mode=run["mode"], case=run.get("case"), omega=run.get("omega"),
-                           sharing=run["sharing"])
+                           sharing=run["sharing"], cases=allowed_cases(run))
 
     # ------------------------------------------------------------------ the choice
     def choose(self, key: jax.Array, context: jax.Array, params: ChoiceParams) -> jax.Array:
         """() int32 the case the sender picks for this context (by `params.mode`)."""
         learn_key, paper_key = jax.random.split(key)
-        learned = bandit.choose(learn_key, params.sender, context, params.omega, params.epsilon)
+        learned = bandit.choose(learn_key, params.sender, context, params.omega, params.epsilon,
+                                params.allowed)
         paper = jax.random.choice(paper_key, bandit.NUM_ARMS,
                                   p=jnp.asarray(PAPER_CASE_PROBABILITIES, jnp.float32))
         return jnp.select([params.mode == LEARN, params.mode == PAPER],

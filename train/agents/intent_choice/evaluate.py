@@ -34,7 +34,12 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from train.agents.intent_choice import bandit
-from train.agents.intent_choice.env import PAPER_CASE_PROBABILITIES, IntentChoice, context_of
+from train.agents.intent_choice.env import (
+    PAPER_CASE_PROBABILITIES,
+    IntentChoice,
+    allowed_cases,
+    context_of,
+)
 from train.agents.intent_choice.summary import CONTEXT_LABELS, summarise
 from train.evaluation import CASE_LABELS, greedy_episode
 from train.networks import numpy_q_values
@@ -135,11 +140,12 @@ class EpisodeRunner:
 
 
 def greedy_cases(sender_params: bandit.BanditParams, context: np.ndarray,
-                 omega: np.ndarray) -> np.ndarray:
+                 omega: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     """(R, S) the learned senders' greedy cases: params leaves (R, ...), context (S, 8),
-    omega (R,)."""
-    choose = jax.jit(jax.vmap(bandit.greedy, in_axes=(0, None, 0)))
-    return np.asarray(choose(sender_params, jnp.asarray(context), jnp.asarray(omega)))
+    omega (R,), allowed (R, NUM_ARMS) bool (the cases each sender may choose)."""
+    choose = jax.jit(jax.vmap(bandit.greedy, in_axes=(0, None, 0, 0)))
+    return np.asarray(choose(sender_params, jnp.asarray(context), jnp.asarray(omega),
+                             jnp.asarray(allowed)))
 
 
 # ------------------------------------------------------------------------------ highway-env
@@ -276,8 +282,11 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
     learn = by_mode["learn"]
     if learn.size:
         omega = np.array([runs[i]["omega"] for i in learn], np.float32)
+        allowed = np.array([np.isin(np.arange(bandit.NUM_ARMS),
+                                    allowed_cases(runs[i]) or np.arange(bandit.NUM_ARMS))
+                            for i in learn])
         chosen = greedy_cases(jax.tree.map(lambda x: x[learn], params["sender"]),
-                              test["context"], omega)
+                              test["context"], omega, allowed)
         cases.update({int(r): chosen[j] for j, r in enumerate(learn)})
     for r in by_mode["fixed"]:
         cases[int(r)] = np.full(num_starts, runs[r]["case"], np.int32)

@@ -50,6 +50,11 @@ def markdown(evaluation: dict[str, Any]) -> str:
         "return; mean over seeds [95 % bootstrap CI over seeds, `train.stats.mean_ci`]; "
         "returns in reward units per episode; crash % = share of episodes.",
     ]
+    restricted = sorted({run["cases"] for run in evaluation["runs"] if run.get("cases")})
+    if restricted:
+        lines += ["", "The learning senders choose among " + "; ".join(
+            c.replace("+", ", ") for c in restricted) + " only (`--cases`); the baselines "
+            "are the paper's random intent over all ten cases and every fixed case."]
     for scenario, block in summary.items():
         title = "with intent sharing" if scenario == "sharing" else "without intent sharing"
         rows = list(block["omegas"].values())
