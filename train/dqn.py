@@ -100,6 +100,11 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
     parser.add_argument("--reference-seeds", type=_count_or_all, default=reference_seeds,
                         help="cross-check in highway-env the runs of each scenario's first N "
                              "seeds ('all': every run; ~2 s per run on this CPU)")
+    add_compile_cache_arguments(parser)
+
+
+def add_compile_cache_arguments(parser: argparse.ArgumentParser) -> None:
+    """--compile-cache DIR and --no-compile-cache (read by `setup_compile_cache`)."""
     parser.add_argument("--compile-cache", type=Path, default=compile_cache.default_directory(),
                         help="the folder of JAX's persistent compilation cache (a repeated "
                              "command compiles in seconds); $" + compile_cache.ENV_VAR

@@ -39,7 +39,6 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from train import compile_cache
 from train.agents.intent_choice import evaluate as ev
 from train.agents.intent_choice import report, summary
 from train.agents.intent_choice.config import IntentChoiceConfig
@@ -50,6 +49,7 @@ from train.dqn import (
     SHARING_CHOICES,
     _non_negative,
     _positive,
+    add_compile_cache_arguments,
     check_writable,
     parse_seeds,
     setup_compile_cache,
@@ -144,11 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="skip the highway-env cross-check")
     parser.add_argument("--progress-reports", type=_positive, default=10,
                         help="about how many progress lines per phase")
-    parser.add_argument("--compile-cache", type=Path, default=compile_cache.default_directory(),
-                        help="the folder of JAX's persistent compilation cache; $"
-                             + compile_cache.ENV_VAR + " sets the default (off: 'off')")
-    parser.add_argument("--no-compile-cache", action="store_true",
-                        help="compile everything afresh, leaving the cache alone")
+    add_compile_cache_arguments(parser)
     parser.add_argument("--report", type=Path, default=None, metavar="DIR",
                         help="train nothing: rebuild DIR's tables and figures from its eval.json "
                              "and checkpoints (e.g. after a change to the summaries)")
