@@ -55,6 +55,7 @@ import numpy as np
 from benchmarks.env_throughput import RESULTS, machine, write_section
 from train import agents
 from train.evaluation import EvalConfig
+from train.experiment import read_learner_config
 
 RAW = Path(__file__).with_name("time_to_table1.json")
 SECTION = "## Time to Table 1"
@@ -148,13 +149,13 @@ def run_reproduce(preset: str, seeds: int, out: Path, eval_starts: int, cache: P
         raise RuntimeError(f"{' '.join(command[1:])} exited {rc}:\n" + "\n".join(tail))
     run = json.loads((out / "training" / "run.json").read_text())
     evaluation = json.loads((out / "training" / "eval.json").read_text())
-    config = json.loads((out / "training" / "config.json").read_text())
+    config = read_learner_config(out / "training")
     timing = run["timing"]
     return {"command": " ".join(["python", *command[1:]]), "runs": 2 * seeds, "wall_s": wall,
             "compile_s": timing.get("compile_s"), "timing": timing, "status": run["status"],
             "quality": quality(evaluation), "eval_summary": evaluation["summary"],
-            "env_steps_per_run": agents.config_from_dict(config["dqn"]).total_steps,
-            "config": config["dqn"], "load_before": load_before, "load_after": load_average()}
+            "env_steps_per_run": config.total_steps, "config": config.to_dict(),
+            "load_before": load_before, "load_after": load_average()}
 
 
 def run_sb3(steps: int | None, eval_starts: int, log: Log) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from train.agents.pqn.config import PQNConfig
 from train.batched import stack_trees
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.evaluation import CASE_LABELS
-from train.experiment import ExperimentConfig, run_experiment
+from train.experiment import ExperimentConfig, read_learner_config, run_experiment
 
 TINY = ["--omega", "0,1", "--seeds", "2", "--n-envs", "16", "--iterations", "6",
         "--fixed-iterations", "2", "--eval-starts", "6", "--validation-starts", "3",
@@ -246,8 +246,8 @@ def test_evaluation_covers_every_run_and_agrees_with_highway_env(cli_run):
 
 def test_checkpoint_loads_back_and_refuses_another_learner(cli_run):
     _, out = cli_run
-    config = IntentChoiceConfig.from_dict(
-        json.loads((out / "joint" / "config.json").read_text())["dqn"])
+    config = read_learner_config(out / "joint")
+    assert isinstance(config, IntentChoiceConfig)
     ck = load_checkpoint(out / "joint" / "checkpoint.msgpack", config=config,
                          obs_dim=sc.OBS_DIM, num_actions=len(sc.ACTIONS))
     assert isinstance(ck.params["sender"], bandit.BanditParams)
@@ -275,7 +275,7 @@ def test_same_seed_same_result(cli_run, tmp_path):
     plan = cli.phases(cli.build_parser().parse_args(TINY))
     phase = plan[0]
     result = run_experiment(ExperimentConfig(
-        dqn=phase["config"], seeds=(0, 1), sharing=(True,), out=tmp_path, evaluation=None,
+        learner=phase["config"], seeds=(0, 1), sharing=(True,), out=tmp_path, evaluation=None,
         progress_reports=2, variants=tuple(phase["variants"])), env=IntentChoice(),
         log=lambda _: None)
     first = load_checkpoint(out / "joint" / "checkpoint.msgpack")

@@ -4,14 +4,25 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 from test_train_toy_env import ChainEnv
 
 from train.agents.dqn.config import DQNConfig
+from train.agents.pqn.config import PQNConfig
 from train.checkpoint import load_checkpoint
-from train.experiment import CSV_COLUMNS, ExperimentConfig, run_experiment, write_metrics_csv
+from train.experiment import (
+    CSV_COLUMNS,
+    ExperimentConfig,
+    learner_config,
+    read_learner_config,
+    run_experiment,
+    write_metrics_csv,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CONFIG = DQNConfig(hidden_sizes=(32, 32), buffer_size=800, learning_starts=80, batch_size=16,
                    target_update_interval=32, total_steps=4 * 200, n_envs=4)
@@ -35,7 +46,7 @@ class InterruptAfter:
 def interrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("interrupted")
     log = InterruptAfter(2)
-    exp = ExperimentConfig(dqn=CONFIG, seeds=(0, 1), sharing=(True, False), out=out,
+    exp = ExperimentConfig(learner=CONFIG, seeds=(0, 1), sharing=(True, False), out=out,
                            evaluation=None, progress_reports=5)
     return run_experiment(exp, env=ChainEnv(), log=log), log
 
@@ -56,11 +67,11 @@ def test_interrupt_keeps_the_finished_chunks(interrupted):
     assert max(int(r["iteration"]) for r in rows) == result.iterations_done
     assert (out / "learning_curves.png").stat().st_size > 1000
     config = json.loads((out / "config.json").read_text())
-    assert config["dqn"] == CONFIG.to_dict()
+    assert config["learner"] == CONFIG.to_dict()
 
 
 def test_complete_run_writes_every_file(tmp_path):
-    exp = ExperimentConfig(dqn=CONFIG, seeds=(3,), sharing=(True,), out=tmp_path,
+    exp = ExperimentConfig(learner=CONFIG, seeds=(3,), sharing=(True,), out=tmp_path,
                            evaluation=None, progress_reports=4, curve_points=10)
     lines = []
     result = run_experiment(exp, env=ChainEnv(), log=lines.append)
@@ -90,3 +101,15 @@ def test_metrics_csv_holds_every_variant_key(tmp_path):
     rows = list(csv.DictReader((tmp_path / "m.csv").open()))
     assert [r["mode"] for r in rows] == ["learn", "paper"]
     assert [r["cases"] for r in rows] == ["IDLE+FASTER@190", ""]
+
+
+def test_config_json_of_older_runs_still_reads():
+    # Runs written before the learner's key was named for what it holds store it as "dqn"
+    # (the committed main job is one); `train.reproduce --from-run` reads them.
+    old = json.loads((ROOT / "train/results/main-job/config.json").read_text())
+    assert "dqn" in old and "learner" not in old
+    config = read_learner_config(ROOT / "train/results/main-job")
+    assert isinstance(config, PQNConfig) and config.n_envs == 4096
+    assert learner_config({"learner": old["dqn"]}) == config
+    with pytest.raises(ValueError, match="no learner's config"):
+        learner_config({"algorithm": "pqn"})

@@ -21,11 +21,12 @@ import pytest
 
 import jaxmerge
 from jaxmerge import scenario as sc
-from train import agents, dqn
+from train import dqn
 from train import reproduce as rep
 from train.agents.dqn.config import DQNConfig
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.evaluation import nominal_starts, reference_episodes
+from train.experiment import read_learner_config
 
 N_ENVS = 16  # PQN's preset at 16 envs: rollouts of 16 steps (256 transitions per iteration)
 ITERATIONS = 40
@@ -47,7 +48,7 @@ def test_cli_writes_every_file(cli_run):
                  "learning_curves.png", "run.json"):
         assert (out / name).stat().st_size > 0, name
     config = json.loads((out / "config.json").read_text())
-    assert config["dqn"]["preset"] == "pqn" and config["dqn"]["n_envs"] == N_ENVS
+    assert config["learner"]["preset"] == "pqn" and config["learner"]["n_envs"] == N_ENVS
     assert config["algorithm"] == "pqn"
     assert [r["sharing"] for r in config["runs"]] == [True, False]
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
@@ -92,7 +93,7 @@ def test_eval_json_and_reference_agree(cli_run):
 
 def test_checkpoint_loads_back_and_refuses_another_config(cli_run):
     _, out = cli_run
-    config = agents.config_from_dict(json.loads((out / "config.json").read_text())["dqn"])
+    config = read_learner_config(out)
     ck = load_checkpoint(out / "checkpoint.msgpack", config=config, obs_dim=sc.OBS_DIM,
                          num_actions=len(sc.ACTIONS))
     assert [r["sharing"] for r in ck.runs] == [True, False]

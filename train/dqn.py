@@ -81,7 +81,8 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
     """The arguments `train.dqn` and `train.reproduce` share."""
     parser.add_argument("--preset", choices=agents.PRESETS, default="pqn",
                         help="the learner: 'pqn' (PQN: Q(lambda) over short rollouts of many "
-                             "envs, no replay, no target network; the default), 'fast' (the "
+                             "envs, no target network, a replay of the last few rollouts; the "
+                             "default), 'fast' (the "
                              "SB3-shaped DQN with parallel envs, 3.3x fewer updates than the "
                              "paper) or 'paper' (the paper's SB3 DQN exactly, one env); see "
                              "train/README.md")
@@ -164,7 +165,7 @@ def experiment_from_args(args: argparse.Namespace) -> ExperimentConfig:
     evaluation = None if args.no_eval else EvalConfig(num_starts=args.eval_starts,
                                                       reference=not args.no_reference,
                                                       reference_seeds=args.reference_seeds)
-    return ExperimentConfig(dqn=config, seeds=args.seeds, sharing=SHARING_CHOICES[args.sharing],
+    return ExperimentConfig(learner=config, seeds=args.seeds, sharing=SHARING_CHOICES[args.sharing],
                             out=out, evaluation=evaluation,
                             progress_reports=args.progress_reports)
 

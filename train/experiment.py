@@ -34,12 +34,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train.agents import AgentConfig, hyper_of, make_trainer
+from train.agents import AgentConfig, config_from_dict, hyper_of, make_trainer
 from train.batched import BatchedTrainer, stack_trees
 from train.checkpoint import save_checkpoint
 from train.evaluation import CASE_LABELS, EvalConfig, Evaluator, evaluate
 from train.plots import learning_curves
 from train.sharding import describe, make_mesh
+
+# config.json's key for the learner's config. Files written before there were several learners
+# name it "dqn"; `learner_config` reads both.
+LEARNER_KEY = "learner"
+OLD_LEARNER_KEYS = ("dqn",)
 
 CSV_COLUMNS = ("run", "seed", "sharing", "iteration", "env_steps", "episodes", "mean_return",
                "crash_rate", "merge_rate", "mean_length", "loss", "q_mean", "epsilon",
@@ -49,8 +54,8 @@ CSV_COLUMNS = ("run", "seed", "sharing", "iteration", "env_steps", "episodes", "
 @dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
     """Attributes:
-        dqn: the learner's hyperparameters, shared by every run (a `DQNConfig` or a
-            `PQNConfig`; the name is the first learner's).
+        learner: the learner's hyperparameters, shared by every run (a `PQNConfig`, a
+            `DQNConfig` or an `IntentChoiceConfig`).
         seeds: training seeds; each run's key is `jax.random.key(seed)`, the same for both
             scenarios (as SB3's `seed=`), split inside the run into independent streams.
         sharing: the scenarios, True = with intent sharing.
@@ -70,10 +75,10 @@ class ExperimentConfig:
             it to their estimate of the time left.
     """
 
-    dqn: AgentConfig
+    learner: AgentConfig
     seeds: tuple[int, ...] = (0,)
     sharing: tuple[bool, ...] = (True, False)
-    out: Path = Path("runs/dqn")
+    out: Path = Path("runs/experiment")
     evaluation: EvalConfig | None = EvalConfig()
     progress_reports: int = 20
     curve_points: int = 100
@@ -100,6 +105,20 @@ class ExperimentConfig:
         return [{"run": i, "seed": seed, "sharing": sharing, **variant}
                 for i, (sharing, variant, seed) in enumerate(
                     (sh, v, s) for sh in self.sharing for v in self.variants for s in self.seeds)]
+
+
+def learner_config(config_json: dict[str, Any]) -> AgentConfig:
+    """The learner's config from a run's config.json (as a dict), old files' key included."""
+    for key in (LEARNER_KEY, *OLD_LEARNER_KEYS):
+        if key in config_json:
+            return config_from_dict(config_json[key])
+    raise ValueError(f"no learner's config in config.json: none of the keys "
+                     f"{(LEARNER_KEY, *OLD_LEARNER_KEYS)}")
+
+
+def read_learner_config(run_dir: Path) -> AgentConfig:
+    """The learner's config of the run written to `run_dir` (its config.json)."""
+    return learner_config(json.loads((Path(run_dir) / "config.json").read_text()))
 
 
 @dataclasses.dataclass
@@ -283,7 +302,7 @@ def run_experiment(exp: ExperimentConfig, env=None,
                    log: Callable[[str], None] = print) -> ExperimentResult:
     """Train, evaluate and write every file of one experiment (see the module docstring)."""
     wall_start = time.perf_counter()
-    c = exp.dqn
+    c = exp.learner
     out = exp.out
     out.mkdir(parents=True, exist_ok=True)
     runs = exp.runs
@@ -300,7 +319,7 @@ def run_experiment(exp: ExperimentConfig, env=None,
     steps_per_iteration = c.n_envs * c.env_steps_per_iteration  # transitions of one run
 
     _write_json(out / "config.json", {
-        "dqn": c.to_dict(),
+        LEARNER_KEY: c.to_dict(),
         "algorithm": c.algorithm,
         "runs": runs,
         "evaluation": None if exp.evaluation is None else dataclasses.asdict(exp.evaluation),

@@ -247,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         log(f"\nphase {i + 1}/{len(plan)}: {phase['name']}")
         later = sum(work[i + 1:]) / work[i]
         experiment = ExperimentConfig(
-            dqn=phase["config"], seeds=args.seeds, sharing=sharing, out=out / phase["name"],
+            learner=phase["config"], seeds=args.seeds, sharing=sharing, out=out / phase["name"],
             evaluation=None, progress_reports=args.progress_reports,
             variants=tuple(phase["variants"]), later_s_per_s=later)
         result = run_experiment(experiment, env=env, log=log)

@@ -35,10 +35,9 @@ from typing import Any
 import numpy as np
 
 from train import stats
-from train.agents import config_from_dict
 from train.dqn import add_common_arguments, check_writable, config_from_args, setup_compile_cache
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
-from train.experiment import ExperimentConfig, run_experiment
+from train.experiment import ExperimentConfig, read_learner_config, run_experiment
 from train.plots import table1_comparison
 
 DEFAULT_OUT = Path("train/results")
@@ -531,8 +530,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.from_run is None:
             config = config_from_args(args)
         else:
-            config = config_from_dict(
-                json.loads((args.from_run / "config.json").read_text())["dqn"])
+            config = read_learner_config(args.from_run)
             evaluation = json.loads((args.from_run / "eval.json").read_text())
             run = json.loads((args.from_run / "run.json").read_text())
     except (ValueError, OSError) as error:
@@ -543,7 +541,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds = len({r["seed"] for r in evaluation["runs"]})
     else:
         setup_compile_cache(args, log=lambda line: print(line, flush=True))
-        exp = ExperimentConfig(dqn=config, seeds=args.seeds, sharing=(True, False),
+        exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
                                out=out / "training",
                                evaluation=EvalConfig(num_starts=args.eval_starts,
                                                      reference=not args.no_reference,

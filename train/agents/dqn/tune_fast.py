@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     for candidate in CANDIDATES:
         if args.only and args.only not in candidate.name:
             continue
-        exp = ExperimentConfig(dqn=candidate.config(), seeds=tuple(range(args.seeds)),
+        exp = ExperimentConfig(learner=candidate.config(), seeds=tuple(range(args.seeds)),
                                sharing=(True, False), out=args.out / candidate.name,
                                evaluation=EvalConfig(num_starts=args.eval_starts,
                                                      reference=False), progress_reports=4)
