@@ -4,8 +4,9 @@ functions that pick one by its config, so that what both use (`train.experiment`
 
 A config (`DQNConfig`, `PQNConfig`) names its learner (`config.algorithm`); the presets:
 
-- `pqn`: PQN, Q(lambda) over short rollouts of many envs, no replay, no target network (the
-  default of `python -m train.dqn` and `python -m train.reproduce`);
+- `pqn`: PQN, Q(lambda) over short rollouts of many envs, no target network; here with a
+  replay of the last few rollouts (the default of `python -m train.dqn` and
+  `python -m train.reproduce`);
 - `fast`: the SB3-shaped DQN with parallel envs and 3.3x fewer updates than the paper;
 - `paper`: the paper's SB3 DQN, exactly (one env, 40,000 steps).
 

@@ -1,10 +1,12 @@
 """PQN's configuration: one typed, frozen, hashable dataclass, and its preset.
 
 PQN (Gallici et al. 2024, "Simplifying Deep Temporal Difference Learning"; purejaxql's
-`pqn_gymnax.py`) is Q-learning made for many parallel envs: no replay buffer and no target
-network; each iteration rolls every env out for `rollout_steps` steps with the current
-epsilon-greedy policy, computes Q(lambda) returns from that rollout, and takes `epochs` passes
-of `minibatches` gradient steps over it. A LayerNorm in every hidden layer keeps it stable.
+`pqn_gymnax.py`) is Q-learning made for many parallel envs: no target network, and as
+published no replay buffer; each iteration rolls every env out for `rollout_steps` steps with
+the current epsilon-greedy policy, computes Q(lambda) returns from that rollout, and takes
+`epochs` passes of `minibatches` gradient steps over it. A LayerNorm in every hidden layer keeps
+it stable. Here the updates also see the last `replay_rollouts` rollouts with their targets (the
+preset keeps 4-8: this scenario's budget needed it).
 
 Counts are in the loop's units: an *iteration* is one rollout of `rollout_steps` steps of all
 `n_envs` envs followed by its updates, so a run collects
