@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from parity_tests import figures as fg
 from parity_tests import harness as h
@@ -93,7 +94,10 @@ def precision_figures(run: h.ParityRun, divergences: list[h.Divergence], toleran
 def run(n: int) -> dict:
     t0 = time.perf_counter()
     specs = h.parity_set(n)
-    episodes = [h.run_reference(spec) for spec in specs]
+    # The reference episodes are most of the run's time (~70 s): a progress bar on a terminal.
+    episodes = [h.run_reference(spec)
+                for spec in tqdm(specs, desc="highway-env episodes", unit="episode",
+                                 disable=None)]
     t_reference = time.perf_counter() - t0
     steps = sum(e.steps for e in episodes)
 

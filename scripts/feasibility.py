@@ -6,7 +6,7 @@
     score and how it merges; per intent (a receiver told the intent, not the trigger) the best
     plan; the best single plan for all intents; the value of knowing the intent (and the case).
 
-Writes `<out>.json` (every figure), `<out>.md` (the tables for the README) and, with (b),
+Writes `<out>.json` (every figure), `<out>.md` (the tables of docs/scenario.md) and, with (b),
 `<out>.scores.json` (every plan's score in every case). The logic is in
 `jaxmerge.feasibility`, shared with `tests/test_feasibility.py`.
 
@@ -23,15 +23,23 @@ import pathlib
 import time
 
 import numpy as np
+from tqdm import tqdm
 
 from jaxmerge import feasibility as fz
 from jaxmerge import scenario as sc
 
 
+def _cases(desc: str):
+    """`scenario.CASES` with a progress bar (on a terminal; each case takes minutes)."""
+    return tqdm(sc.CASES, desc=desc, unit="case", disable=None)
+
+
 def safety_figures(placement: fz.Placement, starts: int, seed: int) -> list[dict]:
+    # One case at a time for the progress bar: a case's starts do not depend on the others.
+    results = [r for case in _cases("(a) AV 2's collisions")
+               for r in fz.sender_safety(placement, starts, seed, cases=(case,))]
     return [{"case": fz.case_name(r.case), "starts": r.starts, "collisions": r.crashes,
-             "collision_free_rate": r.collision_free_rate}
-            for r in fz.sender_safety(placement, starts, seed)]
+             "collision_free_rate": r.collision_free_rate} for r in results]
 
 
 def _lead(x: float) -> float | None:
@@ -40,7 +48,8 @@ def _lead(x: float) -> float | None:
 
 def plan_figures(placement: fz.Placement, speed_steps: int) -> dict:
     plans = fz.receiver_plans(speed_steps)
-    table = fz.score_table(placement, plans, sc.CASES)
+    table = [row for case in _cases(f"(b) {len(plans)} receiver plans")
+             for row in fz.score_table(placement, plans, (case,))]
     scores = np.array([[o.score for o in row] for row in table])
     per_case = fz.case_value(scores, sc.CASES)
     per_intent = fz.intent_value(scores, sc.CASES)
