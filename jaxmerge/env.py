@@ -161,7 +161,7 @@ class IntentMerge:
             has_front=front, front_gap=gaps["front_gap"], has_rear=rear,
             rear_gap=gaps["rear_gap"], rear_speed=gaps["rear_speed"])
         reward = sum(terms.values())
-        # AV 2's reward (issue 12), from its own speed and crash at the end of the step.
+        # AV 2's (the sender's) reward, from its own speed and crash at the end of the step.
         sender_terms = sender_reward_terms(jnp, speed=vehicles.speed[1],
                                            crashed=vehicles.crashed[1])
         sender_reward = sum(sender_terms.values())

@@ -239,7 +239,7 @@ class IntentMergeEnv(MergeEnv):
             "sender_action": int(sender_action),
             "policy_step": self.policy_steps,
             "rewards": terms,
-            "sender_reward": float(sum(sender_terms.values())),  # AV 2's (issue 12)
+            "sender_reward": float(sum(sender_terms.values())),  # AV 2's (the sender's)
             "sender_rewards": sender_terms,
             "merged": self.merged,
             "merge_step": self.merge_step,

@@ -7,7 +7,7 @@ crashed; the merge is the first policy step at whose end AV 1 is on a highway la
 number of policy steps so far; gaps are along-lane distances between centres to AV 1's
 neighbours on its lane, floored at 0.1 m; no neighbour, no gap term.
 
-AV 2's reward (`sender_reward_terms`, a decision for issue 12, the sender choosing its intent;
+AV 2's reward (`sender_reward_terms`, a decision made for the sender choosing its intent;
 `scenario.SenderRewardCoefficients`): r2 = r2^s + r2^c per policy step, highway-env's
 `HighwayEnv._rewards` speed and collision terms on the receiver's scale.
 

@@ -1,11 +1,11 @@
 """The intent-aware merge scenario: every constant both simulators share, and the `Scenario` value.
 
-This module is the single place where the scenario is written down (see the project's
-`SCENARIO.md`): the road of highway-env's `MergeEnv`, the six vehicles and where they start,
-the sender's intents and trigger positions, the receiver's reward coefficients and the
-sender's (`SENDER_REWARD`, a decision for issue 12: the sender chooses its intent). Both the
-highway-env reference (`jaxmerge.reference`) and the JAX simulator read from here, so a
-change here changes both.
+This module is the single place where the scenario is written down in code (in words, with
+the reasons: docs/scenario.md): the road of highway-env's `MergeEnv`, the six vehicles and
+where they start, the sender's intents and trigger positions, the receiver's reward
+coefficients and the sender's (`SENDER_REWARD`, a decision made for the sender's choice of
+intent). Both the highway-env reference (`jaxmerge.reference`) and the JAX simulator read from
+here, so a change here changes both.
 
 Units: metres, seconds, m/s, radians. Positions are world coordinates (x along the road,
 y downwards on screen: the highway is at y = 0 and 4, the ramp below it at y = 14.5).
@@ -192,7 +192,7 @@ REWARD = RewardCoefficients()
 
 @dataclasses.dataclass(frozen=True)
 class SenderRewardCoefficients:
-    """AV 2's (the sender's) reward per policy step: r2 = r2^s + r2^c (decision, issue 12).
+    """AV 2's (the sender's) reward per policy step: r2 = r2^s + r2^c (decision).
 
     The paper gives AV 2 no reward (it follows its intent rule). For a sender that chooses its
     intent, the reward follows highway-env's `HighwayEnv._rewards` / `_reward` (highway_env/envs/
@@ -204,8 +204,8 @@ class SenderRewardCoefficients:
     merge; highway-env's `right_lane_reward` would pay AV 2 for refusing LANE_LEFT).
 
     v2 is AV 2's speed at the end of the policy step (m/s), as r^s reads AV 1's. highway-env
-    maps the forward speed v cos(heading) instead (its issue #268, against rewarding zigzags);
-    AV 2 turns only in its one lane change, by at most 0.056 rad at a policy step's end
+    maps the forward speed v cos(heading) instead (its GitHub issue #268, against rewarding
+    zigzags); AV 2 turns only in its one lane change, by at most 0.056 rad at a policy step's end
     (measured on the reference, LANE_LEFT cases), where the two differ by < 7e-4 per step.
     """
 

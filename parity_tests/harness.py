@@ -73,10 +73,10 @@ STEP_FIELDS = tr.FIELDS + OUTPUT_CONTINUOUS + OUTPUT_DISCRETE
 EVENTS = ("merge", "highway_lane_change", "human_lane_change", "sender_action",
           "vehicle_crash", "av1_vehicle_crash", "obstacle_crash", "end_of_road", "truncation")
 
-# float64: the issue's tolerances, 1e-6 in every continuous field's unit (m, rad, m/s, s,
+# float64: the parity claim's tolerance, 1e-6 in every continuous field's unit (m, rad, m/s, s,
 # reward, normalised observation). Measured errors are at most 2e-12 (benchmarks/parity.json):
 # the simulators evaluate the same float64 expressions, up to a few ulps of rounding. AV 2's
-# reward and return (issue 12): at most 5.6e-17 and 4.4e-16 (full set, 2026-12-16).
+# (the sender's) reward and return: at most 5.6e-17 and 4.4e-16 (full set, 2026-12-16).
 FLOAT64_TOLERANCE = 1e-6
 FLOAT64_TOLERANCES = {name: FLOAT64_TOLERANCE for name in STEP_CONTINUOUS}
 
@@ -103,7 +103,7 @@ FLOAT32_TOLERANCES = {
 # of gap error) dominating.
 FLOAT32_TOLERANCES |= {name: 1e-3 for name in STEP_CONTINUOUS
                        if name == "reward" or name.startswith("reward_")}
-# AV 2's reward (issue 12): its speed term moves 0.275 / 20 = 0.01375 per m/s of AV 2's speed
+# AV 2's (the sender's) reward: its speed term moves 0.275 / 20 = 0.01375 per m/s of AV 2's speed
 # error, so the speed tolerance (1e-3 m/s) allows 1.4e-5 per step, and its return, a sum of
 # <= 20 steps, 2.8e-4; its collision term is exact or off by 5 (a crash flag, compared exactly
 # anyway). Measured on the full set (`python -m parity_tests.report`, 2026-12-16): 2.3e-7 per

@@ -109,7 +109,7 @@ def run(n: int) -> dict:
                  "seconds": {"reference": t_reference,
                              "reference_per_policy_step": t_reference / steps}}
 
-    # float64: the issue's tolerances, in a float64 child process (see `float64`).
+    # float64: 1e-6 in every continuous field, in a float64 child process (see `float64`).
     t1 = time.perf_counter()
     run64, divergences64, seconds64 = call_in_float64("parity_tests.harness:float64_parity",
                                                       episodes)
@@ -153,7 +153,7 @@ def _divergence_lines(fig: dict) -> list[str]:
 def markdown(fig: dict) -> str:
     f64, f32 = fig["float64"], fig["float32"]
     m, sec, n = fig["machine"], fig["seconds"], fig["episodes"]
-    # AV 2's reward (issue 12) beside AV 1's; a JSON written before it had no such fields
+    # AV 2's (the sender's) reward beside AV 1's; a JSON written before it had no such fields
     # (`--render-only` of an older run leaves their rows out).
     fields = [name for name in tr.CONTINUOUS + ("reward", "sender_reward", "obs")
               if name in f64["max_error"]["open_loop"]]

@@ -1,4 +1,4 @@
-"""The JAX simulator in float64 against highway-env: the issue's parity claims.
+"""The JAX simulator in float64 against highway-env: the parity claims.
 
 (a) one step from each state of each reference episode, translated; (b) whole episodes open
 loop, from `reset_to(scenario)` with the reference's actions; (c) at every policy step every

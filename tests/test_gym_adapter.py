@@ -57,7 +57,7 @@ def _compare_info(ref: dict, ours: dict, where: str) -> None:
             for name in value:
                 assert ours[key][name] == pytest.approx(value[name], abs=REWARD_ATOL), (where, name)
         elif key == "sender_reward":
-            # AV 2's reward (issue 12); parity measured in parity_tests (far below REWARD_ATOL).
+            # AV 2's (the sender's) reward; parity measured in parity_tests (far below REWARD_ATOL).
             assert ours[key] == pytest.approx(value, abs=REWARD_ATOL), (where, key)
         elif key in ("front_gap", "rear_gap"):
             assert (ours[key] is None) == (value is None), (where, key)

@@ -1,4 +1,4 @@
-"""AV 2's (the sender's) reward, issue 12: its arithmetic, and how both simulators report it.
+"""AV 2's (the sender's) reward: its arithmetic, and how both simulators report it.
 
 The expected values are written out by hand from `scenario.SenderRewardCoefficients`:
 r2^s = 0.275 clip((v2 - 20) / (40 - 20), 0, 1), r2^c = -5 while AV 2 is crashed. Parity of the

@@ -1,5 +1,5 @@
-"""`python -m train.intent_choice`: the sender chooses its intent (issue 12, the paper's open
-question Q3), learned jointly with the receiver, against the baselines; writes the answer.
+"""`python -m train.intent_choice`: the sender chooses its intent (the paper's open question
+Q3), learned jointly with the receiver, against the baselines; writes the answer.
 
     python -m train.intent_choice --omega 0,0.5,1 --seeds 10 --out train/results/intent_choice
     python -m train.intent_choice --cases IDLE,LANE_LEFT@220,FASTER@190,SLOWER@160  # a subset

@@ -1,4 +1,4 @@
-"""The sender chooses its intent (issue 12, the paper's open question Q3), learned jointly
+"""The sender chooses its intent (the paper's open question Q3), learned jointly
 with the receiver.
 
 - `env.py`: `IntentChoice`, `jaxmerge.IntentMerge` whose resets start the case the sender

@@ -196,11 +196,12 @@ START_DEPENDENCE_MARGIN = 0.01
 
 
 def targets(row: dict[str, Any], learned_runs, paper_runs) -> dict[str, Any]:
-    """The issue's targets for one omega (point estimates, with the difference's 95 % CI
-    where it says more): the learned objective >= the paper setting's; within 5 % of the best
-    fixed case's (chosen on the validation starts); above every fixed case's where the best
-    case depends on the start (a cross-validated gain above `START_DEPENDENCE_MARGIN` of the
-    single best's objective); crash rates no worse than the paper setting's."""
+    """The targets set for the sender's choice, for one omega (point estimates, with the
+    difference's 95 % CI where it says more): the learned objective >= the paper setting's;
+    within 5 % of the best fixed case's (chosen on the validation starts); above every fixed
+    case's where the best case depends on the start (a cross-validated gain above
+    `START_DEPENDENCE_MARGIN` of the single best's objective); crash rates no worse than the
+    paper setting's."""
     if "learned" not in row:
         return {}
     learned = row["learned"]
