@@ -12,7 +12,7 @@ reward, termination and info keys, and the same scenario for the same `reset(see
 draws `Scenario.sample(self.np_random, ...)` as the reference does). Its step is
 `IntentMerge.transition`, which does not auto-reset: after `terminated` or `truncated` the
 caller resets, as gymnasium expects. Values agree with the reference to float32 rounding
-(tests/test_gym_adapter.py, from the parity figures in benchmarks/RESULTS.md).
+(tests/test_gym_adapter.py, from the parity figures in docs/parity.md).
 
 `IntentMergeVectorEnv` steps `num_envs` episodes of the training distribution in one jitted,
 vmapped `IntentMerge.step`, whose auto-reset is gymnasium's `AutoresetMode.SAME_STEP`: an env

@@ -4,6 +4,6 @@
   comparison of the two simulators' states.
 - `harness`: action plans, reference episodes, batched JAX rollouts, the parity check of a set
   of episodes, and the sub-step locator that names where a diverging policy step diverges.
-- `report`: the full set, written to `benchmarks/parity.json` and `benchmarks/RESULTS.md`
+- `report`: the full set, written to `benchmarks/parity.json` and `docs/parity.md`
   (``python -m parity_tests.report``).
 """

@@ -3,8 +3,8 @@
     python -m parity_tests.report                 # 210 episodes, ~4 min on 2 cores
     python -m parity_tests.report --episodes 28   # the CI subset (figures not written)
 
-Writes `benchmarks/parity.json` (every figure) and the `## Parity` section of
-`benchmarks/RESULTS.md` (the rest of that file is left as it is). Nothing is written unless the
+Writes `benchmarks/parity.json` (every figure) and the section "## The full set, measured" of
+`docs/parity.md` (the rest of that file is left as it is). Nothing is written unless the
 set is at least the full set, covers every event, case and plan kind, and has no divergence
 beyond the excused ones (`harness.Divergence.excused`); the exit status is 1 then.
 """
@@ -34,7 +34,7 @@ from parity_tests.float64 import call_in_float64
 
 ROOT = Path(__file__).resolve().parents[1]
 GROWTH_FIELDS = ("position", "speed", "heading", "reward", "episode_return")
-SECTION = "## Parity"
+SECTION = "## The full set, measured"
 
 
 def machine() -> dict:
@@ -262,7 +262,7 @@ TIE_NOTE = (
 def update_section(path: Path, text: str, heading: str = SECTION) -> None:
     """Replace the Markdown section `heading` (to the next '## ' heading) in `path`, or append
     it; the rest of the file is kept as it is."""
-    old = path.read_text() if path.exists() else "# Results\n"
+    old = path.read_text() if path.exists() else "# Parity with highway-env\n"
     lines = old.splitlines(keepends=True)
     start = next((i for i, line in enumerate(lines) if line.rstrip() == heading), None)
     if start is None:
@@ -279,9 +279,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=FULL_EPISODES)
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "parity.json")
-    parser.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "RESULTS.md")
+    parser.add_argument("--results", type=Path, default=ROOT / "docs" / "parity.md",
+                        help="the Markdown file whose section of the figures is rewritten")
     parser.add_argument("--render-only", action="store_true",
-                        help="rewrite the RESULTS.md section from the existing JSON, no run")
+                        help="rewrite that section from the existing JSON, no run")
     args = parser.parse_args(argv)
     if args.render_only:
         update_section(args.results, markdown(json.loads(args.json.read_text())))

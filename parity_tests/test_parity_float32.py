@@ -5,7 +5,7 @@ At every policy step of every episode, open loop and one step: continuous fields
 them), discrete fields identical. As in float64, a divergence is excused only in an episode's
 last policy step at a sub-step where the reference's decision is a tie, here with the float32
 margin `harness.FLOAT32_TIE_MARGIN` (1e-2 m: float32 cannot resolve closer decisions). The
-measured shares of episodes whose discrete fields all match are in benchmarks/RESULTS.md
+measured shares of episodes whose discrete fields all match are in docs/parity.md
 (``python -m parity_tests.report``).
 """
 

@@ -12,7 +12,7 @@ One kind of divergence is excused rather than failed (`harness.Divergence.excuse
 episode's last policy step, at a sub-step where the reference's own decision is a tie
 (`harness.reference_ties`, margin < 1e-9 m). Every one seen is a crashed AV 1 left exactly
 touching what it hit by highway-env's impact (SAT margin 0 to 1e-15 m), where the last bit
-of a heading decides the next collision test. They are listed in benchmarks/RESULTS.md.
+of a heading decides the next collision test. They are listed in docs/parity.md.
 """
 
 from __future__ import annotations
@@ -69,6 +69,6 @@ def test_full_set_covers_every_event_case_and_plan(full_episodes):
 @pytest.mark.slow
 def test_float64_parity_full(full64, full_episodes):
     excused = check_float64(full64, full_episodes)
-    # Measured: 0 or 1 episode of 210 (benchmarks/RESULTS.md). More would mean ties are no
+    # Measured: 0 or 1 episode of 210 (docs/parity.md). More would mean ties are no
     # longer rare, and the excuse would need a second look.
     assert len({d.spec.index for d in excused}) <= 3, "\n".join(d.message() for d in excused)

@@ -3,7 +3,7 @@ highway-env reference through the gymnasium API, gymnasium's and SB3's checkers,
 env's SAME_STEP auto-reset, seeding, and refusals of bad input.
 
 Tolerances of the parity with the reference (JAX in float32 against highway-env in float64):
-benchmarks/RESULTS.md ("Parity", float32) measured, over 210 episodes, at most 2.8e-5 in the
+docs/parity.md (float32) measured, over 210 episodes, at most 2.8e-5 in the
 observation (normalised), 3.3e-5 in the reward, 2.7e-3 m in positions and 5.8e-5 m/s in speeds
 (outside the one excused contact tie, which these episodes do not hold). The tolerances are ten
 times those maxima, so that another CPU's rounding passes, while any error of the adapter
@@ -30,7 +30,7 @@ from jaxmerge.gym_adapter import IntentMergeGymEnv, IntentMergeVectorEnv
 from jaxmerge.reference import IntentMergeEnv
 from parity_tests import harness
 
-OBS_ATOL = 3e-4  # normalised; measured max 2.8e-5 (RESULTS.md)
+OBS_ATOL = 3e-4  # normalised; measured max 2.8e-5 (docs/parity.md)
 REWARD_ATOL = 3e-4  # measured max 3.3e-5
 GAP_ATOL = 3e-2  # m, merge gaps: position errors, measured max 2.7e-3 m
 SPEED_ATOL = 1e-3  # m/s, measured max 5.8e-5 m/s
