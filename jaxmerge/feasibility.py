@@ -1,4 +1,7 @@
-"""Whether the scenario is worth learning: the checks behind SCENARIO.md's placement constraints.
+"""Whether the scenario is worth learning: the checks behind the placement constraints.
+
+The constraints and the figures: docs/scenario.md, "Vehicles and where they start" and "Is the
+scenario worth learning?".
 
 Two questions, both answered with the highway-env reference (`jaxmerge.reference`):
 

@@ -1,7 +1,7 @@
 """AV 1's observation, one function for both simulators.
 
 The paper's state: x, y, vx, vy of AV 1, AV 2 and each human, plus the auxiliary intent state z
-(the intent vector when sharing is on, zeros when off). Decision (SCENARIO.md): fixed slots in
+(the intent vector when sharing is on, zeros when off). Decision (docs/scenario.md): fixed slots in
 `road.vehicles` order, absolute coordinates scaled to order one (so AV 1's place along the road,
 and hence the merge zone, is visible; highway-env's `Kinematics` would clip x at 200 m).
 

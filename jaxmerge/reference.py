@@ -1,7 +1,7 @@
 """The paper's scenario on highway-env: the reference simulator.
 
 `IntentMergeEnv` subclasses highway-env's `MergeEnv` and keeps its road, its classes and its
-update loop; it changes only what the paper and SCENARIO.md say:
+update loop; it changes only what the paper and docs/scenario.md say:
 
 - the vehicles, in `road.vehicles` slot order: AV 1 (`MDPVehicle`, the action), AV 2
   (`MDPVehicle` driven by its intent rule), four `IDMVehicle` humans, placed by a `Scenario`;

@@ -1,11 +1,11 @@
 """AV 1's reward and AV 2's, one function each for both simulators.
 
 The paper's reward r = r^s + r^l + r^c + r^m, with r^m = r^q + r^f + r^r + r^e paid once, at the
-policy step of the merge. SCENARIO.md's decisions: r^s uses AV 1's speed at the end of the
-policy step, unclipped; r^l when AV 1 is on highway lane 1 (any edge); r^c when AV 1 is
-crashed; the merge is the first policy step at whose end AV 1 is on a highway lane, t_m the
-number of policy steps so far; gaps are along-lane distances between centres to AV 1's
-neighbours on its lane, floored at 0.1 m; no neighbour, no gap term.
+policy step of the merge. The project's decisions (docs/scenario.md): r^s uses AV 1's speed
+at the end of the policy step, unclipped; r^l when AV 1 is on highway lane 1 (any edge); r^c
+when AV 1 is crashed; the merge is the first policy step at whose end AV 1 is on a highway
+lane, t_m the number of policy steps so far; gaps are along-lane distances between centres to
+AV 1's neighbours on its lane, floored at 0.1 m; no neighbour, no gap term.
 
 AV 2's reward (`sender_reward_terms`, a decision made for the sender choosing its intent;
 `scenario.SenderRewardCoefficients`): r2 = r2^s + r2^c per policy step, highway-env's

@@ -135,15 +135,17 @@ AV2_TARGET_SPEEDS = (20.0, 25.0, 30.0, 35.0, 40.0)  # m/s (decision: FASTER from
 # Nominal starts (lane id, longitudinal position s on that lane in m, speed in m/s). A human's
 # nominal s is at least HUMAN_S_JITTER from its lane's ends, so that jitter keeps it on the lane.
 # AV 1 and AV 2 are fixed by the paper except AV 1's place on the ramp; the humans' placement is
-# the project's decision, found by `scripts/search_placements.py` under SCENARIO.md's constraints
-# (a coarse greedy search from the provisional placement: AV 1 at 70 m, human 3 at 120 m):
+# the project's decision, found by `scripts/search_placements.py` under the constraints of
+# docs/scenario.md (a coarse greedy search from the provisional placement: AV 1 at 70 m, human 3
+# at 120 m):
 # - AV 1 at s = 45 m (grid 35-55 m): with it AV 1 at full speed reaches the merge zone level
 #   with AV 2, so its best merge is behind AV 2 under IDLE / FASTER, in front under SLOWER, and
 #   alongside AV 2 at its lane change under LANE_LEFT, as the paper's Figure 2 describes (at
 #   50 m it already fits ahead of an IDLE AV 2; at 70 m it merges ahead under every intent).
 # - human 3 (lane 1, ahead of AV 2) moved 120 -> 145 m: from 120 m, AV 2 at 35 m/s after FASTER
 #   rear-ends it near step 19 when it starts 5 m nearer and 1 m/s slower.
-# The figures: README "The scenario" (`scripts/feasibility.py`, checked by tests/test_feasibility).
+# The figures: docs/scenario.md, "Is the scenario worth learning?" (`scripts/feasibility.py`,
+# checked by tests/test_feasibility).
 AV1_START = (LANE_ID[("j", "k", 0)], 45.0, 20.0)
 AV2_START = (LANE_ID[("a", "b", 1)], 30.0, 30.0)
 HUMAN_STARTS = (
@@ -166,7 +168,7 @@ OBS_DIM = NUM_VEHICLES * OBS_FEATURES_PER_VEHICLE + len(INTENT_VECTOR_ORDER)
 
 
 # --------------------------------------------------------------------------------------------
-# Reward (paper, with SCENARIO.md's decisions).
+# Reward (paper, with the project's decisions: docs/scenario.md).
 # --------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class RewardCoefficients:
@@ -214,7 +216,7 @@ class SenderRewardCoefficients:
     speed: float = 0.275
     # highway-env's `collision_reward` (its default -1) at the paper's beta^c. Paid at every
     # policy step at whose end AV 2 is crashed, as r^c is for AV 1; a crash of AV 2 alone does
-    # not end the episode (SCENARIO.md), so it is paid again at each remaining step.
+    # not end the episode (docs/scenario.md), so it is paid again at each remaining step.
     collision: float = -5.0
     # m/s: highway-env's `reward_speed_range`, here AV 2's target-speed range (20-40 m/s,
     # `AV2_TARGET_SPEEDS`), mapped to [0, 1] by `utils.lmap` and clipped, as `_rewards` does.

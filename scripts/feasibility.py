@@ -1,4 +1,4 @@
-"""Print and write the scenario's feasibility figures (SCENARIO.md constraints 1 and 2).
+"""Print and write the scenario's feasibility figures (constraints 1 and 2, docs/scenario.md).
 
 (a) per case, AV 2's collision-free rate over `--starts` jittered starts with AV 1 held on
     the ramp for 20 policy steps;

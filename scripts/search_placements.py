@@ -1,6 +1,6 @@
 """Search AV 1's start on the ramp and the humans' nominal starts with the reference simulator.
 
-SCENARIO.md's constraints (checked in full by `scripts/feasibility.py` and the tests):
+The constraints of docs/scenario.md (checked in full by `scripts/feasibility.py` and the tests):
 1. with AV 1 kept on the ramp, AV 2 collides in under 1 % of jittered starts in every case;
 2. the intent matters: the best open-loop receiver plan differs between intents, merging ahead
    of AV 2 when it slows down or leaves the lane, behind it when it speeds up or stays;

@@ -1,4 +1,4 @@
-"""The scenario is feasible (SCENARIO.md constraints 1-2) with the placement in `scenario.py`.
+"""The scenario is feasible (docs/scenario.md, constraints 1-2) with the placement in `scenario.py`.
 
 (a) AV 2 collision-free in >= 99 % of jittered starts in every case, AV 1 held on the ramp.
     CI runs the first CI_STARTS = 5 of the 200 starts per case that `scripts/feasibility.py`
@@ -8,7 +8,8 @@
     best plan of a receiver told the intent differs between intents (pair by pair; the pairs
     measured to share a best plan are strict xfails, with the numbers); and the best single
     plan for all intents scores below the per-intent best. CI checks the four middle-trigger
-    cases with 3 speed steps; `-m slow` checks all ten cases with 4 (the README's figures).
+    cases with 3 speed steps; `-m slow` checks all ten cases with 4 (the figures of
+    docs/scenario.md).
 Also the machinery: the search's jitter is `Scenario.sample`'s, the plan trie equals plain
 rollouts, and the value arithmetic on a hand-made table.
 """
@@ -27,7 +28,7 @@ from jaxmerge import scenario as sc
 SEED = 0  # scripts/feasibility.py's default: CI's starts are the first of the reported 200
 CI_STARTS = 5
 FULL_STARTS = 200
-MIN_COLLISION_FREE = 0.99  # SCENARIO.md constraint 1
+MIN_COLLISION_FREE = 0.99  # docs/scenario.md, constraint 1
 CI_CASES = (("IDLE", None), ("LANE_LEFT", 250.0), ("FASTER", 220.0), ("SLOWER", 190.0))
 
 
@@ -208,7 +209,7 @@ def check_figure2(table: PlanTable) -> None:
 
 # The value of knowing the intent, in reward (per-intent best minus the best single plan, as
 # training weights the intents). Measured: 0.290 on the CI set (4 cases, 3 speed steps), 0.613
-# on all 10 cases with 4 (README "The scenario"); about half the smaller is asked, so a small
+# on all 10 cases with 4 (docs/scenario.md); about half the smaller is asked, so a small
 # change in the dynamics passes but an intent that stops mattering fails.
 MIN_VALUE = 0.15
 # Two intents' best plans differ when each one's best plan loses reward in the other's cases.
@@ -217,7 +218,7 @@ MIN_VALUE = 0.15
 MIN_PAIR_REGRET = 0.01
 INTENT_PAIRS = tuple((a, b) for i, a in enumerate(sc.INTENTS) for b in sc.INTENTS[i + 1:])
 # Pairs whose best plans are the same in the measured figures (strict xfail: if they come to
-# differ, the test says so and the README must be updated).
+# differ, the test says so and docs/scenario.md must be updated).
 SHARED_BEST = {
     "ci": {("LANE_LEFT", "SLOWER"): "LANE_LEFT@250 and SLOWER@190 both best with "
                                     "FASTER@1 FASTER@2 LANE_LEFT@9 (loss 0.000)"},

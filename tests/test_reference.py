@@ -3,7 +3,7 @@ rule, the gymnasium API, rendering and its refusals of bad input.
 
 Constructed situations place vehicles directly on the road after a reset (`place`), then ask
 the env for its reward terms (`_reward_terms`, what `step` sums) or step it. The expected values
-are written out by hand from the paper's formulas with SCENARIO.md's coefficients:
+are written out by hand from the paper's formulas with the coefficients of docs/scenario.md:
 r^s = 0.275 (v - 20) / 10, r^l = 0.1 on highway lane 1, r^c = -5, and at the merge step
 r^q = 2 / t_m, r^f = 0.5 min(ln(gap_f / (1.2 v_1)), 0), r^r = 0.5 min(ln(gap_r / (1.2 v_r)), 0),
 r^e = -|30 - v_1| / 30.

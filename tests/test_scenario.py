@@ -86,7 +86,7 @@ def test_nominal_start_is_the_constants():
 
 
 def test_human_starts_leave_room_for_jitter():
-    # SCENARIO.md constraint 3: a jittered start (+-5 m) must stay on the human's lane.
+    # docs/scenario.md, constraint 3: a jittered start (+-5 m) must stay on the human's lane.
     for lane, s, _ in sc.HUMAN_STARTS:
         assert sc.LANE_INDICES[lane][:2] == ("a", "b")
         assert sc.HUMAN_S_JITTER <= s <= sc.LANES[lane].length - sc.HUMAN_S_JITTER

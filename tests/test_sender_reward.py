@@ -121,7 +121,7 @@ def test_jax_env_reports_the_sender_reward_and_its_return(step):
 
 def test_jax_env_pays_the_collision_term_while_av2_is_crashed(step):
     """A crashed AV 2 (set by hand) earns -5 plus its decaying speed term at every step; the
-    episode goes on (SCENARIO.md: AV 2's crash alone does not end it)."""
+    episode goes on (docs/scenario.md: AV 2's crash alone does not end it)."""
     params = ENV.default_params
     _, state = ENV.reset_to(sc.Scenario.nominal("IDLE"))
     state = state.replace(vehicles=state.vehicles.replace(

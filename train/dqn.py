@@ -85,7 +85,7 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
                              "default), 'fast' (the "
                              "SB3-shaped DQN with parallel envs, 3.3x fewer updates than the "
                              "paper) or 'paper' (the paper's SB3 DQN exactly, one env); see "
-                             "train/README.md")
+                             "docs/learners.md")
     parser.add_argument("--n-envs", type=_positive, default=None,
                         help="parallel envs per run (default: the preset's: pqn "
                              f"{pqn_presets.PQN_N_ENVS}, fast {dqn_presets.FAST_N_ENVS}, "

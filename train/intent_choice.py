@@ -12,7 +12,7 @@ compilation, progress lines, Ctrl-C and files of `python -m train.dqn`):
    its PQN receiver learning together) and baseline (a), the paper's setting (intent drawn
    at random; one receiver per seed x scenario), at the PQN preset's budget;
 2. `DIR/fixed/`: baseline (b), one receiver per fixed case x seed x scenario, at
-   `--fixed-iterations` (one case is learnt in fewer iterations; train/README.md).
+   `--fixed-iterations` (one case is learnt in fewer iterations; docs/intent_choice.md).
 
 Then the evaluation (`train.agents.intent_choice.evaluate`, `.summary`, `.report`) writes
 `DIR/eval.json`,
@@ -60,10 +60,10 @@ from train.experiment import ExperimentConfig, _write_json, env_source_hash, run
 __all__ = ["build_parser", "main", "parse_cases", "parse_omegas"]
 
 # Iterations of the fixed-case receivers (baseline b): one case is learnt in fewer iterations
-# than ten (measured: train/README.md, "The sender chooses its intent").
+# than ten (measured: docs/intent_choice.md, "Budget and adaptation, measured").
 FIXED_ITERATIONS = 96
 # ms per run and iteration of the PQN preset (64 envs), measured on the project's 2-core CPU
-# with no other job (train/README.md): the estimate printed before training.
+# with no other job (docs/intent_choice.md): the estimate printed before training.
 MS_PER_RUN_ITERATION = 22.0
 
 

@@ -178,7 +178,7 @@ def paper() -> DQNConfig:
 
 
 # The fast preset, at its reference scale of FAST_N_ENVS envs per run, in iterations (one
-# iteration steps every env once). How these numbers were chosen: train/README.md, "Tuning the
+# iteration steps every env once). How these numbers were chosen: docs/presets.md, "Tuning the
 # fast preset" (`python -m train.agents.dqn.tune_fast`).
 FAST_N_ENVS = 16  # envs per run
 FAST_ITERATIONS = 3000  # iterations of the loop
@@ -194,9 +194,9 @@ FAST_EXPLORATION_FRACTION = 0.1
 # the number of updates stays; the target is copied after the same number of updates
 # (FAST_TARGET_EVERY * FAST_GRADIENT_STEPS), inside the training call when an iteration holds
 # more updates than that (SB3 copies in `_on_step`, once per iteration at most; copying once per
-# iteration of 119 updates trained weak policies at 4096 envs, train/README.md). The buffer
-# keeps at least FAST_MIN_BUFFER_ROWS iterations of data, so that it mixes several past
-# policies.
+# iteration of 119 updates trained weak policies at 4096 envs, docs/presets.md, "Many envs").
+# The buffer keeps at least FAST_MIN_BUFFER_ROWS iterations of data, so that it mixes several
+# past policies.
 FAST_MIN_ITERATIONS = 100
 FAST_MIN_BUFFER_ROWS = 25
 

@@ -177,7 +177,7 @@ class PQNConfig(LearnerConfig):
                 self.trace)
 
 
-# The preset, measured at two scales (train/README.md, "PQN: how the preset was chosen"): 64 envs
+# The preset, measured at two scales (docs/presets.md, "How the PQN preset was chosen"): 64 envs
 # per run (`train.reproduce`'s default: 20 seeds x 2 scenarios in one program) and 4096 (the
 # main job). Every run keeps at least MIN_TRANSITIONS_PER_ITERATION transitions per iteration
 # (64 envs: rollouts of 4 steps) and a replay of the last rollouts: at or below that many

@@ -1,6 +1,6 @@
 """`python -m train.agents.pqn.tune`: one PQN setting over a few tuning seeds, both scenarios.
 
-The probe that chose the `pqn` preset (train/README.md, "PQN: how the preset was chosen"):
+The probe that chose the `pqn` preset (docs/presets.md, "How the PQN preset was chosen"):
 train the runs (seeds x with / without sharing) of one setting in one vmapped program, then
 evaluate their policies in the JAX env on the 10 cases' nominal starts and `--eval-starts`
 jittered starts per case (the evaluation's own starts, `train.evaluation.EvalConfig`), and
