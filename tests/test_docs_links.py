@@ -1,0 +1,165 @@
+"""Every relative link in the documents resolves: README.md, docs/**/*.md and every Markdown
+file they link to (transitively), to files that exist and, for `file.md#anchor`, to a heading
+of that file under GitHub's anchor rules (`github_anchor`).
+
+Links inside code (fenced blocks, `inline code`) are not links; absolute URLs are not checked
+(the tests run offline)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from urllib.parse import unquote
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ENTRY_POINTS = ("README.md", "docs")
+
+FENCE = re.compile(r"^\s*(```|~~~)")
+INLINE_CODE = re.compile(r"(`+)(?:(?!\1).)+?\1")
+# [text](target) and ![alt](target); the target may carry a "title" and may be in <...>.
+INLINE_LINK = re.compile(
+    r"!?\[(?:[^\[\]]|\[[^\]]*\])*\]\(\s*(<[^>]*>|[^)\s]+)(?:\s+\"[^\"]*\")?\s*\)")
+REFERENCE_DEFINITION = re.compile(r"^\s{0,3}\[[^\]]+\]:\s*(<[^>]*>|\S+)")
+HEADING = re.compile(r"^\s{0,3}(#{1,6})\s+(.*?)\s*#*\s*$")
+HTML_ANCHOR = re.compile(r"<a\s+(?:name|id)=\"([^\"]+)\"")
+
+
+def _prose_lines(text: str):
+    """(line number, line) outside fenced code blocks."""
+    fenced = False
+    for number, line in enumerate(text.splitlines(), 1):
+        if FENCE.match(line):
+            fenced = not fenced
+            continue
+        if not fenced:
+            yield number, line
+
+
+def github_anchor(heading: str) -> str:
+    """The anchor GitHub gives a heading's text (github-slugger): the rendered text (inline
+    code, emphasis and link syntax dropped), lowercased, every character that is not a letter,
+    digit, underscore, hyphen or space removed, each space made a hyphen."""
+    text = re.sub(r"!?\[([^\]]*)\]\([^)]*\)", r"\1", heading)
+    text = text.replace("`", "").replace("*", "")
+    text = text.strip().lower()
+    text = "".join(c for c in text if c.isalnum() or c in "_- ")
+    return text.replace(" ", "-")
+
+
+def anchors(path: Path) -> set[str]:
+    """The anchors of a Markdown file: its headings' (repeats get -1, -2, ... as on GitHub) and
+    explicit <a name/id> ones."""
+    seen: dict[str, int] = {}
+    found = set()
+    for _, line in _prose_lines(path.read_text()):
+        found.update(HTML_ANCHOR.findall(line))
+        match = HEADING.match(line)
+        if not match:
+            continue
+        slug = github_anchor(match.group(2))
+        count = seen.get(slug, 0)
+        seen[slug] = count + 1
+        found.add(slug if count == 0 else f"{slug}-{count}")
+    return found
+
+
+def links(path: Path) -> list[tuple[int, str]]:
+    """(line number, target) of every link in a Markdown file, code excluded."""
+    out, after_blank = [], True
+    for number, line in _prose_lines(path.read_text()):
+        line = INLINE_CODE.sub("", line)
+        targets = [m.group(1) for m in INLINE_LINK.finditer(line)]
+        # "[label]: target" defines a link only where no paragraph goes on (CommonMark).
+        definition = REFERENCE_DEFINITION.match(line) if after_blank else None
+        if definition:
+            targets.append(definition.group(1))
+        out += [(number, t[1:-1] if t.startswith("<") else t) for t in targets]
+        after_blank = not line.strip() or definition is not None
+    return out
+
+
+def is_external(target: str) -> bool:
+    return re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", target) is not None or target.startswith("//")
+
+
+def broken_links(files, root: Path = ROOT) -> list[str]:
+    """Every relative link of `files`, and of the Markdown files they link to, that does not
+    resolve: 'file:line: target (why)'."""
+    problems, queue, done = [], [Path(f).resolve() for f in files], set()
+    anchor_cache: dict[Path, set[str]] = {}
+    while queue:
+        path = queue.pop()
+        if path in done:
+            continue
+        done.add(path)
+        for number, target in links(path):
+            if is_external(target):
+                continue
+            file_part, _, anchor = target.partition("#")
+            resolved = (path.parent / unquote(file_part)).resolve() if file_part else path
+            where = f"{path.relative_to(root)}:{number}: {target}"
+            if not resolved.exists():
+                problems.append(f"{where} (no such file)")
+                continue
+            if root not in resolved.parents and resolved != root:
+                problems.append(f"{where} (outside the repository)")
+                continue
+            if resolved.suffix == ".md":
+                queue.append(resolved)
+                if anchor:
+                    known = anchor_cache.setdefault(resolved, anchors(resolved))
+                    if unquote(anchor).lower() not in known:
+                        problems.append(f"{where} (no heading with anchor #{anchor})")
+    return problems
+
+
+def documents(root: Path = ROOT) -> list[Path]:
+    out = []
+    for entry in ENTRY_POINTS:
+        path = root / entry
+        out += sorted(path.rglob("*.md")) if path.is_dir() else [path]
+    return out
+
+
+def test_every_relative_link_resolves():
+    files = documents()
+    assert ROOT / "README.md" in files and len(files) >= 2
+    problems = broken_links(files)
+    assert not problems, "broken links:\n" + "\n".join(problems)
+
+
+def test_the_check_finds_broken_links_and_anchors(tmp_path):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "a.md").write_text(
+        "# A\n\n## The sender's reward\n\n## Repeated\n\n## Repeated\n")
+    (tmp_path / "README.md").write_text(
+        "[good](docs/a.md#the-senders-reward) [second](docs/a.md#repeated-1)\n"
+        "[missing file](docs/b.md) [missing anchor](docs/a.md#the-sender-reward)\n"
+        "![missing image](img.png) [self](#nowhere) [web](https://example.org/x.md)\n"
+        "`[in code](docs/c.md)`\n```\n[in a fence](docs/d.md)\n```\n"
+        "a paragraph that goes on\n[1, 1]: not a definition\n\n[ref]: docs/e.md\n")
+    problems = broken_links([tmp_path / "README.md"], root=tmp_path)
+    assert [p.split(": ", 1)[1] for p in problems] == [
+        "docs/b.md (no such file)",
+        "docs/a.md#the-sender-reward (no heading with anchor #the-sender-reward)",
+        "img.png (no such file)",
+        "#nowhere (no heading with anchor #nowhere)",
+        "docs/e.md (no such file)",
+    ]
+
+
+@pytest.mark.parametrize("heading, anchor", [
+    ("Training speed: the default learner against its targets",
+     "training-speed-the-default-learner-against-its-targets"),
+    ("The sender's reward", "the-senders-reward"),
+    ("Is the scenario worth learning?", "is-the-scenario-worth-learning"),
+    ("Whole run vs. chunks", "whole-run-vs-chunks"),
+    ("The SB3-shaped DQN (presets `fast` and `paper`)",
+     "the-sb3-shaped-dqn-presets-fast-and-paper"),
+    ("95 % CIs, **bold** and [a link](x.md)", "95--cis-bold-and-a-link"),
+    ("snake_case stays", "snake_case-stays"),
+])
+def test_anchors_follow_github(heading, anchor):
+    assert github_anchor(heading) == anchor
