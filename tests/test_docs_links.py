@@ -3,7 +3,7 @@ file they link to (transitively), to files that exist and, for `file.md#anchor`,
 of that file under GitHub's anchor rules (`github_anchor`).
 
 Links inside code (fenced blocks, `inline code`) are not links; absolute URLs are not checked
-(the tests run offline)."""
+(the tests run offline). Also: `.ci/run` runs the front page's set-up and test commands."""
 
 from __future__ import annotations
 
@@ -163,3 +163,25 @@ def test_the_check_finds_broken_links_and_anchors(tmp_path):
 ])
 def test_anchors_follow_github(heading, anchor):
     assert github_anchor(heading) == anchor
+
+
+def _code_block_after(text: str, heading: str) -> list[str]:
+    """The lines of the first fenced code block in the section `heading` of a Markdown text."""
+    section = text.split(f"\n{heading}\n", 1)[1].split("\n## ", 1)[0]
+    return section.split("```", 2)[1].splitlines()[1:]
+
+
+def _ci_commands_after(script: list[str], marker: str) -> list[str]:
+    start = script.index(marker) + 1
+    end = next((i for i in range(start, len(script)) if script[i].startswith("#")), len(script))
+    return [line for line in script[start:end] if line.strip()]
+
+
+def test_ci_runs_the_readme_commands():
+    readme = (ROOT / "README.md").read_text()
+    script = (ROOT / ".ci" / "run").read_text().splitlines()
+    tests = _code_block_after(readme, "## Tests")
+    assert " && ".join(_ci_commands_after(script, '# README.md, "Tests":')) == " && ".join(tests)
+    setup = _code_block_after(readme, "## Set-up")[0].split(" && ")[-1]
+    ci_setup = _ci_commands_after(script, '# README.md, "Set-up":')
+    assert [line.replace("python -m ", "").replace(" --quiet", "") for line in ci_setup] == [setup]
