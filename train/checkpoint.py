@@ -1,8 +1,9 @@
 """Checkpoints of trained Q-networks: one msgpack file, with the config that made them.
 
-The file holds a format tag, the learner's config (a `DQNConfig` or `PQNConfig` as a dict,
-with its "algorithm"), the env's observation and action sizes, the runs' metadata (seed,
-sharing, ...) and each run's policy parameters, stacked along a leading run axis.
+The file holds a format tag, the learner's config (a `PQNConfig`, `DQNConfig` or
+`IntentChoiceConfig` as a dict, with its "algorithm"), the env's observation and action sizes,
+the runs' metadata (seed, sharing, ...) and each run's policy parameters, stacked along a
+leading run axis.
 `load_checkpoint` rebuilds the parameter tree from the stored config, checks every array's
 shape against it (and, when given, the expected config and env sizes) and raises
 `CheckpointError` naming what does not match (another learner's checkpoint included). Files of

@@ -1,13 +1,14 @@
 """One experiment: train R runs (seeds x scenarios) together, evaluate, write the files.
 
-Used by `python -m train.dqn` and `python -m train.reproduce`. The loop is the trainer's single
-scan, run in chunks so that the host can report progress (compilation first, then steps per
-second and recent returns) and stop cleanly on Ctrl-C: the chunk in flight is finished, and
-everything finished so far is written (config, metrics, checkpoint, curves; the evaluation of
-those parameters too unless Ctrl-C is pressed again).
+Used by `python -m train.dqn`, `train.reproduce` and `train.intent_choice`. The loop is the
+trainer's single scan, run in chunks so that the host can report progress (compilation first,
+then steps per second and recent returns) and stop cleanly on Ctrl-C: the chunk in flight is
+finished, and everything finished so far is written (config, metrics, checkpoint, curves; the
+evaluation of those parameters too unless Ctrl-C is pressed again).
 
 Files written to `out`:
-    config.json        the learner's config, the runs, the evaluation settings, devices, versions
+    config.json        the learner's config (key "learner"), the runs, the evaluation settings,
+                       devices, versions
     metrics.csv        learning curves: per run and bin of iterations (see `CSV_COLUMNS`)
     checkpoint.msgpack the online parameters of every run (`train.checkpoint`)
     learning_curves.png
