@@ -82,7 +82,9 @@ class IntentMerge:
         return EnvParams()
 
     # ------------------------------------------------------------------------------ resets
-    def _start(self, vehicles: VehicleState, intent, trigger_x, sharing):
+    def start(self, vehicles: VehicleState, intent, trigger_x, sharing):
+        """(obs, state): an episode from placed vehicles (`initial_vehicles`), AV 2's intent
+        index, trigger x (m; inf for IDLE) and whether it is shared (traceable)."""
         dtype = vehicles.speed.dtype
         state = EnvState(
             vehicles=vehicles, intent=jnp.asarray(intent, jnp.int32),
@@ -103,7 +105,7 @@ class IntentMerge:
         s = s.at[2:].add(jnp.where(params.jitter, ds, 0.0))
         speed = speed.at[2:].add(jnp.where(params.jitter, dv, 0.0))
         vehicles = initial_vehicles(_NOMINAL_LANE, s, speed)
-        return self._start(vehicles, intent, trigger_x, params.sharing)
+        return self.start(vehicles, intent, trigger_x, params.sharing)
 
     def reset(self, key, params: EnvParams):
         """A start from the training distribution: intent uniform over the four, trigger uniform
@@ -127,7 +129,7 @@ class IntentMerge:
         del params  # the scenario fixes everything; kept for the gymnax-style signature
         vehicles = initial_vehicles(np.asarray(scenario.lanes), np.asarray(scenario.longitudinal),
                                     np.asarray(scenario.speeds))
-        return self._start(vehicles, sc.INTENT_ID[scenario.intent], scenario.trigger_x,
+        return self.start(vehicles, sc.INTENT_ID[scenario.intent], scenario.trigger_x,
                            scenario.sharing)
 
     # ------------------------------------------------------------------------------ step

@@ -50,6 +50,7 @@ Cost: every step expands `width x 5` children of every case of every start; at w
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 
 import jax
@@ -57,9 +58,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxmerge import dynamics, feasibility
 from jaxmerge import scenario as sc
-from jaxmerge.env import IntentMerge
-from jaxmerge.state import EnvParams, EnvState
+from jaxmerge.env import IntentMerge, initial_vehicles
+from jaxmerge.state import EnvState
 
 LEVELS = ("case", "intent", "none")
 NUM_ACTIONS = len(sc.ACTIONS)
@@ -75,12 +77,22 @@ class SearchConfig:
         reserve: at a split, each of the parent group's best `reserve` nodes keeps its best
             continuation in every child group (at most `width`).
         horizon: policy steps searched (the episode's truncation).
+        resolution: (x, y, speed) in m, m, m/s: nodes of one group and parent whose AV 1 lies
+            in one cell of this grid (same lanes, targets, crash and merge flags) count as one
+            state, the best return kept (`_fingerprint`); None: only equal states merge.
+            Measured from the nominal start: at width 32 with the default cells the "case"
+            values equal width 512's with equal states only (and width 128's fall 0.1 short).
+        children: stepped children per node, on average (the best-ranked parents' distinct
+            actions first); at most 4 actions of AV 1 differ from IDLE's in effect anywhere on
+            this road, 3 on the ramp.
     """
 
     width: int = 128
     reserve: int = 16
     horizon: int = sc.MAX_EPISODE_STEPS
-    resolution: tuple[float, float, float] | None = None
+    resolution: tuple[float, float, float] | None = (1.0, 0.5, 0.5)
+    children: float = 3.5
+    reserve_children: int = 1
 
     def __post_init__(self):
         if not isinstance(self.width, int) or self.width < 1:
@@ -93,31 +105,69 @@ class SearchConfig:
                              f"got {self.horizon!r}")
 
 
+# Each level's search, chosen on 8 jittered starts apart from the reported ones (seed 123) and
+# the nominal start (docs/yardstick.md): the widths at which the values stopped changing.
+LEVEL_CONFIGS = {"case": SearchConfig(width=32, reserve=16),
+                 "intent": SearchConfig(width=64, reserve=32),
+                 "none": SearchConfig(width=64, reserve=48)}
+
+
 # --------------------------------------------------------------------------------------------
 # Information sets.
 # --------------------------------------------------------------------------------------------
 def case_weights(cases: Sequence[int] = tuple(range(len(sc.CASES)))) -> np.ndarray:
     """(C,) the probability training gives each case (`scenario.CASES` indices): intent uniform
-    over the four, then trigger uniform over its three (IDLE 1/4, others 1/12), renormalised."""
-    weights = np.array([1.0 / len(sc.INTENTS) / max(len(sc.TRIGGERS[sc.CASES[c][0]]), 1)
-                        for c in cases])
-    return weights / weights.sum()
+    over the four, then trigger uniform over its three (IDLE 1/4, others 1/12), renormalised
+    (`feasibility.case_weights`)."""
+    return feasibility.case_weights([sc.CASES[c] for c in cases])
 
 
-def start_states(env: IntentMerge, keys, cases: Sequence[int], jitter: bool = True) -> EnvState:
-    """The states of every case from each start: leaves (P, C, ...).
+def jittered_starts(num_starts: int, seed: int = 0, nominal: bool = True) -> list[sc.Scenario]:
+    """The starts searched: the nominal one (first, with `nominal`) and `num_starts` jittered.
 
-    Start p jitters the humans with `keys[p]` for every case alike (`reset_case` draws the
-    jitter from the key alone), so the cases of a start differ only in AV 2's intent and
-    trigger: what the receiver does not know.
+    A start is the humans' placement; every case of it shares it (the cases then differ only
+    in AV 2's intent and trigger, what the receiver does not know). Jittered start j is
+    `Scenario.sample(numpy.random.default_rng([seed, j]), intent="IDLE")`: the humans' s
+    uniform +-5 m and speeds uniform +-1 m/s around their nominal values, as training draws
+    them. Returned as IDLE scenarios; `case_scenarios` gives each case's.
     """
-    cases = jnp.asarray(cases, jnp.int32)
-    params = EnvParams(sharing=jnp.asarray(True), jitter=jnp.asarray(jitter))
+    if num_starts < 0:
+        raise ValueError(f"num_starts must be >= 0, got {num_starts}")
+    starts = [sc.Scenario.nominal("IDLE")] if nominal else []
+    return starts + [sc.Scenario.sample(np.random.default_rng([seed, j]), intent="IDLE")
+                     for j in range(num_starts)]
 
-    def one_start(key):
-        return jax.vmap(lambda c: env.reset_case(key, c, params)[1])(cases)
 
-    return jax.vmap(one_start)(keys)
+def case_scenarios(start: sc.Scenario, cases: Sequence[int]) -> list[sc.Scenario]:
+    """Each case's scenario from one start (the same placement, the case's intent, trigger)."""
+    return [dataclasses.replace(start, intent=sc.CASES[c][0], trigger=sc.CASES[c][1])
+            for c in cases]
+
+
+def start_states(env: IntentMerge, starts: Sequence[sc.Scenario],
+                 cases: Sequence[int]) -> EnvState:
+    """The JAX states of every case from each start: leaves (P, C, ...), as `IntentMerge.
+    reset_to` makes them (one compiled call), so that highway-env can start from the same
+    `Scenario`s (`case_scenarios`)."""
+    scenarios = [case_scenarios(start, cases) for start in starts]
+
+    def field(name, dtype):
+        return np.array([[getattr(s, name) for s in row] for row in scenarios], dtype)
+
+    intent = np.array([[sc.INTENT_ID[s.intent] for s in row] for row in scenarios], np.int32)
+    trigger_x = np.array([[s.trigger_x for s in row] for row in scenarios])
+    sharing = np.array([[s.sharing for s in row] for row in scenarios])
+    return _start_states(env, field("lanes", np.int32), field("longitudinal", np.float64),
+                         field("speeds", np.float64), intent, trigger_x, sharing)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _start_states(env: IntentMerge, lanes, longitudinal, speeds, intent, trigger_x, sharing):
+    def one(lanes, longitudinal, speeds, intent, trigger_x, sharing):
+        return env.start(initial_vehicles(lanes, longitudinal, speeds), intent, trigger_x,
+                         sharing)[1]
+
+    return jax.vmap(jax.vmap(one))(lanes, longitudinal, speeds, intent, trigger_x, sharing)
 
 
 def information_partition(env: IntentMerge, states: EnvState, level: str,
@@ -136,12 +186,8 @@ def information_partition(env: IntentMerge, states: EnvState, level: str,
     if level == "case":
         return np.tile(np.arange(num_cases), (horizon, 1))
     states = states.replace(sharing=jnp.full((num_cases,), level == "intent"))
-    hold = jnp.full((num_cases,), sc.ACTION_ID["SLOWER"], jnp.int32)
-    observations = [np.asarray(jax.vmap(env.observe)(states))]
-    step = jax.jit(jax.vmap(env.transition))
-    for _ in range(horizon - 1):
-        obs, states, *_ = step(states, hold)
-        observations.append(np.asarray(obs))
+    hold = jnp.full((horizon - 1, num_cases), sc.ACTION_ID["SLOWER"], jnp.int32)
+    observations = np.asarray(_probe(env, states, hold))  # (horizon, C, obs_dim)
     partition = np.zeros((horizon, num_cases), np.int64)
     history = np.zeros((num_cases, 0), np.float32)
     for t in range(horizon):
@@ -150,6 +196,18 @@ def information_partition(env: IntentMerge, states: EnvState, level: str,
             partition[t, c] = next(k for k in range(num_cases)
                                    if np.array_equal(history[k], history[c]))
     return partition
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _probe(env: IntentMerge, states: EnvState, actions):
+    """(T + 1, C, obs_dim) AV 1's observations from `states` (C,) under `actions` (T, C)."""
+
+    def step(states, action):
+        obs, states, *_ = jax.vmap(env.transition)(states, action)
+        return states, obs
+
+    _, observations = jax.lax.scan(step, states, actions)
+    return jnp.concatenate([jax.vmap(env.observe)(states)[None], observations])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -286,153 +344,200 @@ def _tables(schedule: Schedule) -> _Tables:
                    event_of_step=jnp.asarray(event_of_step))
 
 
-def _search_program(env: IntentMerge, config: SearchConfig, num_cases: int, num_events: int):
-    """The beam search as one jittable function of (start states (P, C), weights (C,), tables).
+def _distinct_actions(vehicles) -> jax.Array:
+    """(5,) bool: the meta-actions whose effect on AV 1's targets differs from IDLE's (IDLE
+    itself included). The others (a lane change to a lane out of reach, FASTER at the top
+    target speed, ...) leave the whole step as IDLE leaves it, so only IDLE is searched."""
+    idle = sc.ACTION_ID["IDLE"]
 
-    Returns per start the final nodes and the snapshots the host combines (`_combine`):
-    valid (E+1, P, W, C), ancestors (E+1, P, W, C, E) at each event and at the end (the slot,
-    at event e, of each node's ancestor), returns (P, W, C), actions (P, W, C, H), and the
-    largest observation difference between cases of one group (should be 0) and the smallest
-    between cases that the partition has just split (should be > 0).
+    def targets(action):
+        v = dynamics.apply_meta_actions(vehicles, jnp.stack([action, jnp.asarray(idle)]))
+        return v.target_lane[0], v.target_speed[0]
+
+    lanes, speeds = jax.vmap(targets)(jnp.arange(NUM_ACTIONS, dtype=jnp.int32))
+    return (lanes != lanes[idle]) | (speeds != speeds[idle]) | (jnp.arange(NUM_ACTIONS) == idle)
+
+
+def _search_program(env: IntentMerge, config: SearchConfig, num_cases: int, num_events: int):
+    """The beam search as one jittable function of (start states (P, C), weights (C,),
+    sharing, tables).
+
+    Nodes are (P, W, C) arrays: start, slot, case (the slots of one group's cases hold one
+    node). Each step: (1) the partition is checked on every node; (2) at a split event the
+    ancestors are snapshot and each node becomes its own ancestor; (3) every valid node that
+    is not done is expanded by its distinct actions (`_distinct_actions`), packed into
+    `children x W` stepped children (the best-ranked parents first, should there be more), and
+    every finished node is carried as it is; (4) the children are scored, merged, reserved and
+    the best W kept per group. It stops when every node is done.
+
+    Returns the snapshots the host combines (`_combine`): valid (E+1, P, W, C), ancestors
+    (E+1, P, W, C, E) at each event and at the end (the slot, at event e, of each node's
+    ancestor), returns (P, W, C), actions (P, W, C, H); and diagnostics: the largest
+    observation difference between cases of one group (0 when the partition holds), the
+    smallest between cases the partition has just split (> 0), the largest share of the
+    stepped children's room that the distinct actions asked for (> 1: some were dropped), and
+    the steps run.
     """
     width, reserve, horizon = config.width, config.reserve, config.horizon
+    IDLE = sc.ACTION_ID["IDLE"]  # noqa: N806
+    room = int(np.ceil(config.children * width))
     transition = jax.vmap(env.transition)
     observe = jax.vmap(env.observe)
+    distinct = jax.vmap(lambda state: _distinct_actions(state.vehicles))
     fingerprint = jax.vmap(lambda state: _fingerprint(state, config.resolution))
 
-    def gather_slots(x, index):
-        """x (P, N, C, ...) -> (P, W, C, ...) at index (P, W, C) along axis 1."""
-        index = index.reshape(index.shape + (1,) * (x.ndim - 3))
-        return jnp.take_along_axis(x, index, axis=1)
+    def flat(tree, axes=3):
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[axes:]), tree)
 
-    def search(states0: EnvState, weights, sharing, tables: _Tables):
-        num_starts = states0.step_count.shape[0]
-        p, w, c = num_starts, width, num_cases
-        states = jax.tree.map(lambda x: jnp.broadcast_to(x[:, None], (p, w) + x.shape[1:]),
-                              states0)
-        valid = jnp.zeros((p, w, c), bool).at[:, 0].set(True)
-        done = jnp.zeros((p, w, c), bool)
-        returns = jnp.zeros((p, w, c), states0.episode_return.dtype)
-        ancestors = jnp.zeros((p, w, c, num_events), jnp.int32)
-        actions = -jnp.ones((p, w, c, horizon), jnp.int32)
-        snap_valid = jnp.zeros((num_events + 1, p, w, c), bool)
-        snap_ancestors = jnp.zeros((num_events + 1, p, w, c, num_events), jnp.int32)
-        worst_within = jnp.zeros((), jnp.float32)
-        least_between = jnp.full((), jnp.inf, jnp.float32)
+    def along_slots(x, index):
+        """x (P, N, C, ...) at index (P, K, C) along axis 1 -> (P, K, C, ...)."""
+        return jnp.take_along_axis(x, index.reshape(index.shape + (1,) * (x.ndim - 3)), axis=1)
 
-        def body(t, carry):
-            (states, valid, done, returns, ancestors, actions, snap_valid, snap_ancestors,
-             worst_within, least_between) = carry
-            same = tables.same_group[t]  # (C, C)
-            event = tables.event_of_step[t]
+    def search(states0: EnvState, weights, sharing, tables: _Tables, guides):
+        p, w, c = states0.step_count.shape[0], width, num_cases
+        num_guides = guides.shape[0]
+        dtype = states0.episode_return.dtype
+        nodes = {
+            "states": jax.tree.map(lambda x: jnp.broadcast_to(x[:, None], (p, w) + x.shape[1:]),
+                                   states0),
+            "valid": jnp.zeros((p, w, c), bool).at[:, 0].set(True),
+            "done": jnp.zeros((p, w, c), bool),
+            "returns": jnp.zeros((p, w, c), dtype),
+            "ancestors": jnp.zeros((p, w, c, num_events), jnp.int32),
+            "actions": -jnp.ones((p, w, c, horizon), jnp.int32),
+            "guided": jnp.zeros((p, w, c, num_guides), bool).at[:, 0].set(True),
+        }
+        diagnostics = {"worst_within": jnp.zeros((), jnp.float32),
+                       "least_between": jnp.full((), jnp.inf, jnp.float32),
+                       "fullest_room": jnp.zeros((), jnp.float32)}
+        snapshots = {"valid": jnp.zeros((num_events + 1, p, w, c), bool),
+                     "ancestors": jnp.zeros((num_events + 1, p, w, c, num_events), jnp.int32)}
 
-            # The partition, checked on every valid node: the observation AV 1 acts on.
-            obs = observe(jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]),
-                                       states.replace(sharing=jnp.broadcast_to(
-                                           sharing, states.sharing.shape))))
-            obs = obs.reshape(p, w, c, -1)
+        def check_partition(nodes, t, diagnostics):
+            same = tables.same_group[t]
+            states = nodes["states"]
+            obs = observe(flat(states.replace(sharing=jnp.broadcast_to(
+                sharing, states.sharing.shape)))).reshape(p, w, c, -1)
             diff = jnp.max(jnp.abs(obs[:, :, :, None] - obs[:, :, None, :]), axis=-1)
-            pair_valid = valid[:, :, :, None] & valid[:, :, None, :]
-            worst_within = jnp.maximum(worst_within, jnp.max(
-                jnp.where(pair_valid & same & ~done[:, :, :, None], diff, 0.0)))
-            previous = tables.same_group[jnp.maximum(t - 1, 0)]
-            just_split = previous & ~same & (t > 0)
-            least_between = jnp.minimum(least_between, jnp.min(
-                jnp.where(pair_valid & just_split & ~done[:, :, :, None], diff, jnp.inf)))
+            live = nodes["valid"] & ~nodes["done"]
+            pairs = live[:, :, :, None] & live[:, :, None, :]
+            just_split = tables.same_group[jnp.maximum(t - 1, 0)] & ~same & (t > 0)
+            return dict(diagnostics,
+                        worst_within=jnp.maximum(diagnostics["worst_within"], jnp.max(
+                            jnp.where(pairs & same, diff, 0.0))),
+                        least_between=jnp.minimum(diagnostics["least_between"], jnp.min(
+                            jnp.where(pairs & just_split, diff, jnp.inf))))
 
-            # A split event: snapshot, then each node is its own ancestor at this event.
-            is_event = event >= 0
-            e = jnp.maximum(event, 0)
-            snap_valid = jnp.where(is_event, snap_valid.at[e].set(valid), snap_valid)
-            snap_ancestors = jnp.where(is_event, snap_ancestors.at[e].set(ancestors),
-                                       snap_ancestors)
-            slot = jnp.broadcast_to(jnp.arange(w)[None, :, None], (p, w, c))
-            ancestors = jnp.where(is_event, ancestors.at[..., e].set(slot), ancestors)
+        def children_of(nodes, t, diagnostics):
+            """(candidates (P, room + W, C) as nodes, the action taken, diagnostics)."""
+            rep = tables.representative[t]
+            live = nodes["valid"] & ~nodes["done"]
+            wanted = distinct(flat(nodes["states"])).reshape(p, w, c, NUM_ACTIONS)
+            wanted = wanted & live[..., None]
+            # One packing per group: its first case's (all its cases hold the same AV 1).
+            wanted = jnp.take_along_axis(wanted, rep[None, None, :, None], axis=2)
+            # A guide's action here, or IDLE where it has IDLE's effect (or the guide ended).
+            guide_action = jnp.moveaxis(guides[..., t], 0, -1)[:, rep]  # (P, C, G)
+            guide_action = jnp.broadcast_to(guide_action[:, None], (p, w, c, num_guides))
+            guide_action = jnp.where(
+                (guide_action >= 0) & jnp.take_along_axis(
+                    wanted, jnp.maximum(guide_action, 0), axis=-1), guide_action, IDLE)
+            wanted = jnp.moveaxis(wanted, 2, 1).reshape(p, c, w * NUM_ACTIONS)
+            count = jnp.sum(wanted, axis=-1)
+            diagnostics = dict(diagnostics, fullest_room=jnp.maximum(
+                diagnostics["fullest_room"], jnp.max(count) / room))
+            order = jnp.argsort(~wanted, axis=-1, stable=True)[..., :room]  # (P, C, room)
+            packed_ok = jnp.moveaxis(jnp.take_along_axis(wanted, order, axis=-1), 1, 2)
+            order = jnp.moveaxis(order, 1, 2)  # (P, room, C)
+            parent, action = order // NUM_ACTIONS, order % NUM_ACTIONS
+            parents = {k: along_slots(v, parent) if k != "states" else
+                       jax.tree.map(lambda x: along_slots(x, parent), v)
+                       for k, v in nodes.items()}
+            followed = along_slots(guide_action, parent) == action[..., None]
+            _, stepped, reward, terminated, truncated, _ = transition(
+                flat(parents["states"]), action.reshape(-1))
+            stepped = jax.tree.map(lambda x: x.reshape((p, room, c) + x.shape[1:]), stepped)
+            stepped_nodes = dict(
+                parents, states=stepped, valid=packed_ok,
+                done=(terminated | truncated).reshape(p, room, c),
+                returns=parents["returns"] + reward.reshape(p, room, c),
+                actions=parents["actions"].at[..., t].set(action),
+                guided=parents["guided"] & followed)
+            carried = dict(nodes, valid=nodes["valid"] & nodes["done"])
+            candidates = jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis=1),
+                                      stepped_nodes, carried)
+            return candidates, diagnostics
 
-            # Expand every node by the five actions: children (P, W * 5, C).
-            def repeat(x):
-                x = jnp.repeat(x[:, :, None], NUM_ACTIONS, axis=2)
-                return x.reshape((p, w * NUM_ACTIONS) + x.shape[3:])
-
-            parents = jax.tree.map(repeat, states)
-            action = jnp.broadcast_to(
-                jnp.tile(jnp.arange(NUM_ACTIONS, dtype=jnp.int32), w)[None, :, None],
-                (p, w * NUM_ACTIONS, c))
-            flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]), parents)
-            _, children, reward, terminated, truncated, _ = transition(flat, action.reshape(-1))
-            children = jax.tree.map(lambda x: x.reshape((p, w * NUM_ACTIONS, c) + x.shape[1:]),
-                                    children)
-            parent_done = repeat(done)
-            alive = ~parent_done
-            children = jax.tree.map(
-                lambda new, old: jnp.where(alive.reshape(alive.shape + (1,) * (new.ndim - 3)),
-                                           new, old), children, parents)
-            child_returns = repeat(returns) + jnp.where(alive, reward.reshape(alive.shape), 0.0)
-            child_done = parent_done | (terminated | truncated).reshape(alive.shape)
-            child_valid = repeat(valid)
-            child_ancestors = repeat(ancestors)
-
-            # Score: the group's weighted return so far, for each case's column.
-            score = jnp.einsum("pnk,ck->pnc", child_returns * weights, same.astype(weights.dtype))
-            score = jnp.where(child_valid, score, -jnp.inf)
-            # The node's ancestor when its group began: the parent it serves.
-            start = tables.start_event[t]  # (C,)
-            served = jnp.take_along_axis(child_ancestors, start[None, None, :, None],
-                                         axis=-1)[..., 0]  # (P, W5, C)
-            # Merge children that reach the same state from the same served parent.
-            key = fingerprint(jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]),
-                                           children)).reshape(score.shape)  # (P, W5, C)
-            order = jnp.lexsort((-score, served, key), axis=1)
+        def select(candidates, t):
+            """The best W per group (see the module docstring): scored, merged, reserved."""
+            same = tables.same_group[t]
+            score = jnp.einsum("pnk,ck->pnc", candidates["returns"] * weights,
+                               same.astype(dtype))
+            score = jnp.where(candidates["valid"], score, -jnp.inf)
+            # The parent a candidate serves: its ancestor when its group began.
+            served = jnp.take_along_axis(candidates["ancestors"],
+                                         tables.start_event[t][None, None, :, None],
+                                         axis=-1)[..., 0]
+            # The guides' lineages first (kept whatever their score), then the reserved ones.
+            priority = jnp.where(jnp.any(candidates["guided"], axis=-1), score + 2 * _RESERVED,
+                                 score)
+            key = fingerprint(flat(candidates["states"])).reshape(score.shape)
+            order = jnp.lexsort((-priority, served, key), axis=1)
             sorted_key = jnp.take_along_axis(key, order, axis=1)
             sorted_served = jnp.take_along_axis(served, order, axis=1)
             repeated = jnp.concatenate(
-                [jnp.zeros((p, 1, c), bool),
+                [jnp.zeros(score.shape[:1] + (1,) + score.shape[2:], bool),
                  (sorted_key[:, 1:] == sorted_key[:, :-1])
                  & (sorted_served[:, 1:] == sorted_served[:, :-1])], axis=1)
-            duplicate = jnp.zeros_like(repeated).at[
-                jnp.arange(p)[:, None, None], order, jnp.arange(c)[None, None, :]].set(repeated)
+            rows = jnp.arange(p)[:, None, None]
+            columns = jnp.arange(c)[None, None, :]
+            duplicate = jnp.zeros_like(repeated).at[rows, order, columns].set(repeated)
             score = jnp.where(duplicate, -jnp.inf, score)
-            # Reserve: the best child serving each of the top `reserve` parents is kept.
+            rank = jnp.where(duplicate, -jnp.inf, priority)
             if reserve:
-                candidates = jnp.where(served[..., None] == jnp.arange(reserve),
-                                       score[..., None], -jnp.inf)  # (P, W5, C, R)
-                best = jnp.argmax(candidates, axis=1)  # (P, C, R)
-                best_score = jnp.max(candidates, axis=1)
+                mine = jnp.where(served[..., None] == jnp.arange(reserve), score[..., None],
+                                 -jnp.inf)  # (P, N, C, R)
+                best_score, best = jax.lax.top_k(jnp.moveaxis(mine, 1, -1),
+                                                 config.reserve_children)  # (P, C, R, m)
                 kept = jnp.zeros(score.shape, bool).at[
-                    jnp.arange(p)[:, None, None], best, jnp.arange(c)[None, :, None]].max(
-                    jnp.isfinite(best_score))
-                rank = jnp.where(kept, score + _RESERVED, score)
-            else:
-                rank = score
-            # The best `width` per group: computed on each case's column, then every case
-            # takes its group's (its representative's) selection.
-            _, selected = jax.lax.top_k(jnp.moveaxis(rank, 1, -1), w)  # (P, C, W)
-            selected = jnp.moveaxis(selected, -1, 1)  # (P, W, C)
-            selected = jnp.take_along_axis(
-                selected, jnp.broadcast_to(tables.representative[t][None, None], (p, w, c)),
+                    rows[..., None], best, jnp.arange(c)[None, :, None, None]].max(
+                        jnp.isfinite(best_score))
+                rank = jnp.where(kept, rank + _RESERVED, rank)
+            _, chosen = jax.lax.top_k(jnp.moveaxis(rank, 1, -1), w)  # (P, C, W)
+            chosen = jnp.moveaxis(chosen, -1, 1)
+            # Every case takes its group's selection (its first case's column).
+            chosen = jnp.take_along_axis(
+                chosen, jnp.broadcast_to(tables.representative[t][None, None], (p, w, c)),
                 axis=2)
-            states = jax.tree.map(lambda x: gather_slots(x, selected), children)
-            valid = jnp.isfinite(gather_slots(score, selected))
-            done = gather_slots(child_done, selected)
-            returns = gather_slots(child_returns, selected)
-            ancestors = gather_slots(child_ancestors, selected)
-            # The action taken at step t; -1 where the episode had already ended.
-            taken = jnp.where(gather_slots(parent_done, selected), -1,
-                              gather_slots(action, selected))
-            actions = gather_slots(repeat(actions), selected).at[..., t].set(taken)
-            return (states, valid, done, returns, ancestors, actions, snap_valid,
-                    snap_ancestors, worst_within, least_between)
+            nodes = {k: along_slots(v, chosen) if k != "states" else
+                     jax.tree.map(lambda x: along_slots(x, chosen), v)
+                     for k, v in candidates.items()}
+            return dict(nodes, valid=jnp.isfinite(along_slots(score, chosen)))
 
-        carry = (states, valid, done, returns, ancestors, actions, snap_valid, snap_ancestors,
-                 worst_within, least_between)
-        carry = jax.lax.fori_loop(0, horizon, body, carry)
-        (states, valid, done, returns, ancestors, actions, snap_valid, snap_ancestors,
-         worst_within, least_between) = carry
-        snap_valid = snap_valid.at[num_events].set(valid)
-        snap_ancestors = snap_ancestors.at[num_events].set(ancestors)
-        return {"valid": snap_valid, "ancestors": snap_ancestors, "returns": returns,
-                "actions": actions, "worst_within": worst_within,
-                "least_between": least_between}
+        def body(carry):
+            t, nodes, snapshots, diagnostics = carry
+            diagnostics = check_partition(nodes, t, diagnostics)
+            event = tables.event_of_step[t]
+            e = jnp.maximum(event, 0)
+            snapshots = jax.tree.map(
+                lambda snap, now: jnp.where(event >= 0, snap.at[e].set(now), snap),
+                snapshots, {"valid": nodes["valid"], "ancestors": nodes["ancestors"]})
+            slot = jnp.broadcast_to(jnp.arange(w)[None, :, None], (p, w, c))
+            nodes = dict(nodes, ancestors=jnp.where(
+                event >= 0, nodes["ancestors"].at[..., e].set(slot), nodes["ancestors"]))
+            candidates, diagnostics = children_of(nodes, t, diagnostics)
+            return t + 1, select(candidates, t), snapshots, diagnostics
+
+        def running(carry):
+            t, nodes, _, _ = carry
+            return (t < horizon) & jnp.any(nodes["valid"] & ~nodes["done"])
+
+        steps, nodes, snapshots, diagnostics = jax.lax.while_loop(
+            running, body, (jnp.zeros((), jnp.int32), nodes, snapshots, diagnostics))
+        snapshots = jax.tree.map(lambda snap, now: snap.at[num_events].set(now), snapshots,
+                                 {"valid": nodes["valid"], "ancestors": nodes["ancestors"]})
+        return {**snapshots, "returns": nodes["returns"], "actions": nodes["actions"],
+                **diagnostics, "steps": steps}
 
     return search
 
@@ -520,6 +625,10 @@ class SearchResult:
             between two cases the partition treats as one (0 when the partition holds).
         split_margin: the smallest observation difference between two cases at the step the
             partition splits them (> 0 when every split is observable).
+        fullest_room: the largest share of the stepped children's room (`SearchConfig.
+            children`) the distinct actions asked for at a step (> 1: the children of the
+            worst-ranked parents were left out there).
+        steps: policy steps searched (fewer than the horizon when every node ended sooner).
     """
 
     level: str
@@ -531,6 +640,8 @@ class SearchResult:
     partition: np.ndarray
     partition_violations: float
     split_margin: float
+    fullest_room: float
+    steps: int
 
 
 class Planner:
@@ -557,22 +668,52 @@ class Planner:
                                                self._num_events))
         self._schedules: dict[str, Schedule] = {}
 
-    def schedule(self, level: str, keys) -> Schedule:
-        """The level's information tree, read from a probe of the first start."""
+    def schedule(self, level: str, states: EnvState) -> Schedule:
+        """The level's information tree, read from a probe of the first start's states."""
         if level not in self._schedules:
-            states = start_states(self.env, keys[:1], self.cases)
             partition = information_partition(self.env, jax.tree.map(lambda x: x[0], states),
                                               level, self.config.horizon)
             self._schedules[level] = Schedule.from_partition(partition)
         return self._schedules[level]
 
-    def search(self, level: str, keys, jitter: bool = True) -> SearchResult:
-        """The level's best policy found from the starts `keys` (P,) (humans jittered by each
-        key, or nominal with `jitter=False`)."""
-        schedule = self.schedule(level, keys)
-        states = start_states(self.env, keys, self.cases, jitter)
+    def search(self, level: str, states: EnvState, guides=None) -> SearchResult:
+        """The level's best policy found from each start.
+
+        Args:
+            level: "case", "intent" or "none".
+            states: leaves (P, C, ...), the searched cases' states from P starts
+                (`start_states`).
+            guides: None, or G policies the search must keep within reach: (G, C, H) or
+                (G, P, C, H) AV 1's actions per case (-1 or an action with IDLE's effect:
+                IDLE). Their lineages are kept first at every step, so the policy found
+                scores at least as well as each of them (a guide that acts unalike in cases
+                the level cannot tell apart is followed as its group's first case acts).
+        """
+        if level not in LEVELS:
+            raise ValueError(f"unknown information level {level!r}; allowed: "
+                             f"{', '.join(LEVELS)}")
+        if states.step_count.shape[1:] != (len(self.cases),):
+            raise ValueError(f"states must hold the {len(self.cases)} searched cases of each "
+                             f"start (leaves (P, {len(self.cases)}, ...)), got "
+                             f"{states.step_count.shape}")
+        schedule = self.schedule(level, states)
         weights = jnp.asarray(self.weights, states.episode_return.dtype)
-        out = self._search(states, weights, jnp.asarray(level == "intent"), _tables(schedule))
+        num_starts, num_cases = states.step_count.shape
+        if guides is None:
+            guides = np.zeros((0, num_starts, num_cases, self.config.horizon), np.int32)
+        guides = np.asarray(guides, np.int32)
+        if guides.ndim == 3:
+            guides = np.broadcast_to(guides[:, None], (guides.shape[0], num_starts,
+                                                       *guides.shape[1:]))
+        if guides.shape[1:] != (num_starts, num_cases, self.config.horizon):
+            raise ValueError(f"guides must be (G, {num_cases}, {self.config.horizon}) or (G, "
+                             f"{num_starts}, {num_cases}, {self.config.horizon}), got "
+                             f"{guides.shape}")
+        if guides.size and guides.max() >= NUM_ACTIONS:
+            raise ValueError(f"guides hold actions 0..{NUM_ACTIONS - 1} (or -1), got "
+                             f"{guides.max()}")
+        out = self._search(states, weights, jnp.asarray(level == "intent"), _tables(schedule),
+                           jnp.asarray(guides))
         value, returns, final_slot = _combine(schedule, self.weights, out)
         actions = np.asarray(out["actions"])
         rows = np.arange(actions.shape[0])[:, None]
@@ -581,4 +722,98 @@ class Planner:
             level=level, cases=self.cases, weights=self.weights, value=value, returns=returns,
             actions=case_actions, partition=schedule.partition,
             partition_violations=float(out["worst_within"]),
-            split_margin=float(out["least_between"]))
+            split_margin=float(out["least_between"]),
+            fullest_room=float(out["fullest_room"]), steps=int(out["steps"]))
+
+
+# --------------------------------------------------------------------------------------------
+# Replays: the policies found, run again in the JAX simulator and in highway-env.
+# --------------------------------------------------------------------------------------------
+@functools.partial(jax.jit, static_argnums=0)
+def replay(env: IntentMerge, states: EnvState, actions) -> dict[str, jax.Array]:
+    """AV 1's episodes under fixed actions: states leaves (N, ...), actions (N, H) (-1, or
+    anything, once the episode has ended: an episode stops at its termination or truncation,
+    or at its first -1). Returns {"return", "crashed", "merged", "length"}, each (N,)."""
+
+    def step(carry, action):
+        states, alive, totals = carry
+        _, after, reward, terminated, truncated, info = jax.vmap(env.transition)(
+            states, jnp.maximum(action, 0))
+        acting = alive & (action >= 0)
+        states = jax.tree.map(
+            lambda new, old: jnp.where(acting.reshape(acting.shape + (1,) * (new.ndim - 1)),
+                                       new, old), after, states)
+        totals = {"return": totals["return"] + jnp.where(acting, reward, 0.0),
+                  "crashed": totals["crashed"] | (acting & info["crashed"]),
+                  "merged": totals["merged"] | (acting & after.merged),
+                  "length": totals["length"] + acting.astype(jnp.int32)}
+        return (states, acting & ~(terminated | truncated), totals), None
+
+    n = actions.shape[0]
+    totals = {"return": jnp.zeros((n,), states.episode_return.dtype),
+              "crashed": jnp.zeros((n,), bool), "merged": jnp.zeros((n,), bool),
+              "length": jnp.zeros((n,), jnp.int32)}
+    (_, _, totals), _ = jax.lax.scan(step, (states, jnp.ones((n,), bool), totals),
+                                     jnp.swapaxes(actions, 0, 1))
+    return totals
+
+
+def reference_replay(scenarios: Sequence[sc.Scenario], actions) -> dict[str, np.ndarray]:
+    """The same episodes in highway-env (`jaxmerge.reference.IntentMergeEnv`, float64): one
+    scenario and one action row (H,) each. Returns {"return", "crashed", "merged", "length"}."""
+    from jaxmerge.reference import IntentMergeEnv  # highway-env only where it is replayed
+
+    env = IntentMergeEnv(scenario=sc.Scenario.nominal("IDLE"))
+    out = {"return": [], "crashed": [], "merged": [], "length": []}
+    for scenario, row in zip(scenarios, np.asarray(actions), strict=True):
+        env.reset(options={"scenario": scenario})
+        total, crashed, length, info = 0.0, False, 0, {"merged": False}
+        for action in row:
+            if action < 0:
+                break
+            _, reward, terminated, truncated, info = env.step(int(action))
+            total, crashed, length = total + reward, crashed or info["crashed"], length + 1
+            if terminated or truncated:
+                break
+        out["return"].append(total)
+        out["crashed"].append(crashed)
+        out["merged"].append(bool(info["merged"]))
+        out["length"].append(length)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# The open-loop floor: `feasibility`'s receiver plans as guides.
+# --------------------------------------------------------------------------------------------
+def open_loop_scores(env: IntentMerge, states: EnvState,
+                     plans: Sequence[Sequence[int]]) -> np.ndarray:
+    """(n_plans, C) each open-loop plan's return in each case from one start (states leaves
+    (C, ...)), in the JAX simulator (`replay`)."""
+    plans = np.asarray(plans, np.int32)
+    n, num_cases = plans.shape[0], states.step_count.shape[0]
+    repeated = jax.tree.map(lambda x: jnp.broadcast_to(x[None], (n,) + x.shape).reshape(
+        (n * num_cases,) + x.shape[1:]), states)
+    actions = np.repeat(plans, num_cases, axis=0)
+    return np.asarray(replay(env, repeated, actions)["return"]).reshape(n, num_cases)
+
+
+def open_loop_guide(level: str, scores: np.ndarray, plans: Sequence[Sequence[int]],
+                    cases: Sequence[int] = tuple(range(len(sc.CASES)))
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The level's best open-loop policy among `plans`: per case ("case"), per intent, the best
+    mean over its triggers ("intent"), or one plan for every case, weighted as training draws
+    the cases ("none"). Returns (guide (C, H) actions, its returns (C,))."""
+    plans = np.asarray(plans, np.int32)
+    if level == "case":
+        best = np.argmax(scores, axis=0)
+    elif level == "intent":
+        best = np.zeros(len(cases), np.int64)
+        for intent in sc.INTENTS:
+            members = [k for k, c in enumerate(cases) if sc.CASES[c][0] == intent]
+            if members:
+                best[members] = np.argmax(scores[:, members].mean(axis=1))
+    elif level == "none":
+        best = np.full(len(cases), np.argmax(scores @ case_weights(cases)))
+    else:
+        raise ValueError(f"unknown information level {level!r}; allowed: {', '.join(LEVELS)}")
+    return plans[best], scores[best, np.arange(len(cases))]

@@ -1,0 +1,314 @@
+"""`python -m train.yardstick`: what the intent is worth to a receiver that plans, no learner.
+
+    python -m train.yardstick                          # nominal + 100 jittered starts
+    python -m train.yardstick --starts 20 --out DIR    # fewer starts
+    python -m train.yardstick --reference-starts 0     # skip highway-env's replay
+
+For each of the 10 intent cases, from the nominal start and from `--starts` jittered ones, the
+best return `jaxmerge.planning` finds for a receiver that knows the case (V_case), the intent
+only (V_intent: sharing), or nothing (V_none: no sharing); and the value of sharing,
+V_intent - V_none, per case and start. Every policy found is replayed in the JAX simulator
+(its returns must equal the search's exactly) and, on the first `--reference-starts` starts
+(the nominal first), in highway-env. Writes to `--out`:
+
+    yardstick.json  per level: the search's settings and diagnostics, every start's per-case
+                    returns and actions, the replays' largest differences, timings
+    yardstick.md    per case: the three values at the nominal start and over the jittered
+                    starts (mean and 95 % bootstrap CI over starts), the value of sharing
+    yardstick.png   the three values per case
+
+The starts are drawn by `jaxmerge.planning.jittered_starts` (the humans jittered as training
+draws them, the same placement for every case of a start), not the evaluation's per-case
+starts: a receiver that does not know the case must face its cases from one placement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxmerge import feasibility, planning
+from jaxmerge import scenario as sc
+from train import stats
+from train.dqn import check_writable
+from train.evaluation import CASE_LABELS, EvalConfig
+
+DEFAULT_OUT = Path("train/results/yardstick")
+LEVEL_NAMES = {"case": "V_case", "intent": "V_intent", "none": "V_none"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m train.yardstick", description=__doc__.split("\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--starts", type=int, default=100, help="jittered starts (besides the "
+                        "nominal one)")
+    parser.add_argument("--seed", type=int, default=EvalConfig().seed,
+                        help="seed of the jittered starts (`planning.jittered_starts`)")
+    parser.add_argument("--reference-starts", type=int, default=3,
+                        help="starts (the nominal first) whose policies are replayed in "
+                        "highway-env, every case and level (~0.3 s per episode)")
+    parser.add_argument("--chunk", type=int, default=32, help="starts searched per call "
+                        "(memory: ~40 MB per start at the default widths)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
+    return parser
+
+
+# The nominal start is searched once more, wider, guided by the first search's policy (which
+# the wider search then keeps within reach): where the level's width left value behind
+# (measured: "none" 2.928 -> 3.014 weighted; "case" and "intent" unchanged from width 64 to 512).
+REFINE_CONFIGS = {"case": (), "intent": (),
+                  "none": (planning.SearchConfig(width=256, reserve=64, reserve_children=3),)}
+
+
+def search_level(level: str, states, guide: np.ndarray, chunk: int,
+                 progress=print) -> tuple[dict, float]:
+    """The level's search over every start (leaves (P, C, ...), the nominal start first).
+
+    The nominal start first: the level's search (`planning.LEVEL_CONFIGS`) guided by the
+    level's best open-loop plan (`guide`, (C, H)), then each of `REFINE_CONFIGS[level]` guided
+    by the policy so far. Then the jittered starts, `chunk` per call (the last padded with
+    repeats, so that every call has one shape), guided by the nominal start's policy and the
+    open-loop plan: each start's values are then at least what those policies score there.
+    Returns the `SearchResult` fields stacked over the starts, and the time taken (s,
+    compilation included).
+    """
+    start_time = time.perf_counter()
+    planner = planning.Planner(config=planning.LEVEL_CONFIGS[level])
+    nominal_states = jax.tree.map(lambda x: x[:1], states)
+    results = [planner.search(level, nominal_states, guides=guide[None])]
+    for config in REFINE_CONFIGS[level]:
+        results[0] = planning.Planner(config=config).search(
+            level, nominal_states, guides=results[0].actions[0][None])
+    progress(f"  {level}: nominal start searched, value {results[0].value[0]:.3f} "
+             f"({time.perf_counter() - start_time:.0f} s)")
+    guides = np.stack([results[0].actions[0], guide])
+    num_starts = states.step_count.shape[0]
+    for first in range(1, num_starts, chunk):
+        index = np.minimum(np.arange(first, first + chunk), num_starts - 1)
+        part = planner.search(level, jax.tree.map(lambda x, i=index: x[i], states),
+                              guides=guides)
+        keep = min(chunk, num_starts - first)
+        results.append(dataclasses.replace(part, value=part.value[:keep],
+                                           returns=part.returns[:keep],
+                                           actions=part.actions[:keep]))
+        progress(f"  {level}: starts {first + 1}-{first + keep} of {num_starts} searched "
+                 f"({time.perf_counter() - start_time:.0f} s)")
+    merged = {
+        "value": np.concatenate([r.value for r in results]),
+        "returns": np.concatenate([r.returns for r in results]),
+        "actions": np.concatenate([r.actions for r in results]),
+        "partition": results[0].partition,
+        "partition_violations": max(r.partition_violations for r in results),
+        "split_margin": min(r.split_margin for r in results),
+        "fullest_room": max(r.fullest_room for r in results),
+        "steps": max(r.steps for r in results),
+    }
+    return merged, time.perf_counter() - start_time
+
+
+def check_replays(level_results: dict[str, dict], states, starts, reference_starts: int,
+                  progress=print) -> dict[str, dict]:
+    """Each level's policies replayed: in the JAX env (all starts) and in highway-env (the first
+    `reference_starts` starts); the largest |difference| to the search's returns."""
+    env = planning.IntentMerge()
+    cases = tuple(range(len(sc.CASES)))
+    flat_states = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), states)
+    checks = {}
+    for level, result in level_results.items():
+        actions = result["actions"]
+        replayed = planning.replay(env, flat_states, actions.reshape(-1, actions.shape[-1]))
+        jax_returns = np.asarray(replayed["return"]).reshape(result["returns"].shape)
+        check = {"jax_max_abs_diff": float(np.max(np.abs(jax_returns - result["returns"]))),
+                 "crashes": int(np.asarray(replayed["crashed"]).sum()),
+                 "episodes": int(jax_returns.size)}
+        if reference_starts:
+            n = min(reference_starts, len(starts))
+            start_time = time.perf_counter()
+            scenarios = [s for start in starts[:n] for s in planning.case_scenarios(start, cases)]
+            reference = planning.reference_replay(scenarios, actions[:n].reshape(-1,
+                                                                                 actions.shape[-1]))
+            difference = np.abs(reference["return"] - jax_returns[:n].reshape(-1))
+            check.update(reference_episodes=len(scenarios),
+                         reference_max_abs_diff=float(difference.max()),
+                         reference_crash_agreement=bool(np.array_equal(
+                             reference["crashed"],
+                             np.asarray(replayed["crashed"]).reshape(-1)[:len(scenarios)])),
+                         reference_s=time.perf_counter() - start_time)
+            progress(f"  {level}: {len(scenarios)} episodes replayed in highway-env, largest "
+                     f"return difference {difference.max():.1e}")
+        checks[level] = check
+    return checks
+
+
+def summarise(level_results: dict[str, dict], n_resamples: int = stats.N_RESAMPLES) -> dict:
+    """Per case and level: the nominal value, the jittered starts' mean and 95 % CI; the value
+    of sharing (V_intent - V_none, paired by start) likewise; means over the cases."""
+    weights = planning.case_weights()
+    rows = []
+    for c, label in enumerate(CASE_LABELS):
+        row: dict[str, Any] = {"case": label}
+        for level, result in level_results.items():
+            returns = result["returns"][:, c]
+            interval = stats.mean_ci(returns[1:], n_resamples=n_resamples)
+            row[level] = {"nominal": float(returns[0]), "mean": interval.estimate,
+                          "low": interval.low, "high": interval.high}
+        sharing = level_results["intent"]["returns"][:, c] - level_results["none"]["returns"][:, c]
+        interval = stats.mean_ci(sharing[1:], n_resamples=n_resamples)
+        row["sharing_value"] = {"nominal": float(sharing[0]), "mean": interval.estimate,
+                                "low": interval.low, "high": interval.high}
+        rows.append(row)
+    overall = {}
+    for level, result in level_results.items():
+        per_start = result["returns"]  # (P, C)
+        overall[level] = {
+            "nominal_mean": float(per_start[0].mean()),
+            "nominal_weighted": float(per_start[0] @ weights),
+            "jittered_mean": float(per_start[1:].mean()) if len(per_start) > 1 else None,
+            "jittered_weighted": (float((per_start[1:] @ weights).mean())
+                                  if len(per_start) > 1 else None)}
+    return {"rows": rows, "overall": overall}
+
+
+def markdown(summary: dict, num_starts: int) -> str:
+    """The per-case table (yardstick.md)."""
+
+    def cell(v: dict) -> str:
+        if num_starts == 0:
+            return f"{v['nominal']:.2f}"
+        return f"{v['nominal']:.2f} / {v['mean']:.2f} [{v['low']:.2f}, {v['high']:.2f}]"
+
+    lines = [
+        "Per case: the nominal start's value / the mean over "
+        f"{num_starts} jittered starts [95 % bootstrap CI over starts] "
+        "(`python -m train.yardstick`, `jaxmerge.planning`: lower bounds, each an achievable "
+        "policy replayed in both simulators).", "",
+        "| case | V_case (case known) | V_intent (sharing) | V_none (no sharing) | "
+        "value of sharing (V_intent - V_none) |",
+        "|---|---|---|---|---|"]
+    for row in summary["rows"]:
+        lines.append(f"| {row['case']} | {cell(row['case'])} | {cell(row['intent'])} | "
+                     f"{cell(row['none'])} | {cell(row['sharing_value'])} |")
+    o = summary["overall"]
+    for key, name in (("nominal_mean", "mean over the 10 cases, nominal"),
+                      ("nominal_weighted", "weighted as training draws the cases, nominal"),
+                      ("jittered_mean", "mean over the 10 cases, jittered"),
+                      ("jittered_weighted", "weighted as training draws the cases, jittered")):
+        if o["case"][key] is None:
+            continue
+        values = [o[level][key] for level in ("case", "intent", "none")]
+        lines.append(f"| {name} | {values[0]:.2f} | {values[1]:.2f} | {values[2]:.2f} | "
+                     f"{values[1] - values[2]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(summary: dict, path: Path) -> None:
+    """Bars per case: V_case, V_intent, V_none at the nominal start, the jittered CI as
+    error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = summary["rows"]
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    for k, (level, name) in enumerate(LEVEL_NAMES.items()):
+        nominal = np.array([r[level]["nominal"] for r in rows])
+        low = np.array([r[level]["low"] for r in rows])
+        high = np.array([r[level]["high"] for r in rows])
+        mean = np.array([r[level]["mean"] for r in rows])
+        errors = np.nan_to_num(np.stack([mean - low, high - mean]))
+        ax.bar(x + (k - 1) * 0.27, nominal, 0.27, label=name)
+        ax.errorbar(x + (k - 1) * 0.27, mean, yerr=errors, fmt="none", color="k", lw=0.8,
+                    capsize=2)
+    ax.set_xticks(x, [r["case"] for r in rows], rotation=30, ha="right")
+    ax.set_ylabel("return (planner)")
+    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
+    ax.legend(ncol=3, loc="lower right")
+    ax.set_title("What the intent is worth to a receiver that plans: bars nominal start, "
+                 "whiskers jittered starts' 95 % CI")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    for name in ("starts", "reference_starts"):
+        if getattr(args, name) < 0:
+            print(f"error: --{name.replace('_', '-')} must be >= 0", file=sys.stderr)
+            return 2
+    if args.chunk < 1:
+        print("error: --chunk must be >= 1", file=sys.stderr)
+        return 2
+    error = check_writable(args.out)
+    if error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    started = time.perf_counter()
+    starts = planning.jittered_starts(args.starts, args.seed)
+    env = planning.IntentMerge()
+    states = planning.start_states(env, starts, tuple(range(len(sc.CASES))))
+    print(f"yardstick: {len(starts)} starts (the nominal one and {args.starts} jittered) x "
+          f"{len(sc.CASES)} cases, levels {', '.join(planning.LEVELS)}", flush=True)
+    results, timings, floors = {}, {}, {}
+    try:
+        floor_start = time.perf_counter()
+        plans = feasibility.receiver_plans()
+        scores = planning.open_loop_scores(env, jax.tree.map(lambda x: x[0], states), plans)
+        print(f"  open-loop plans: {len(plans)} scored from the nominal start "
+              f"({time.perf_counter() - floor_start:.0f} s)", flush=True)
+        for level in planning.LEVELS:
+            guide, floors[level] = planning.open_loop_guide(level, scores, plans)
+            results[level], timings[level] = search_level(
+                level, states, guide, args.chunk, progress=lambda m: print(m, flush=True))
+            if results[level]["partition_violations"] > 0:
+                print(f"error: the {level} partition does not hold (observation difference "
+                      f"{results[level]['partition_violations']:.2e})", file=sys.stderr)
+                return 1
+        replay_start = time.perf_counter()
+        checks = check_replays(results, states, starts, args.reference_starts,
+                               progress=lambda m: print(m, flush=True))
+        replay_s = time.perf_counter() - replay_start
+    except KeyboardInterrupt:
+        print("interrupted: nothing written", file=sys.stderr)
+        return 130
+    summary = summarise(results)
+    args.out.mkdir(parents=True, exist_ok=True)
+    document = {
+        "starts": {"nominal": True, "jittered": args.starts, "seed": args.seed},
+        "cases": list(CASE_LABELS), "weights": planning.case_weights().tolist(),
+        "levels": {level: {
+            "config": {k: v for k, v in vars(planning.LEVEL_CONFIGS[level]).items()},
+            "search_s": timings[level], "checks": checks[level],
+            **{k: (v.tolist() if isinstance(v, np.ndarray) else v)
+               for k, v in results[level].items()}} for level in results},
+        "summary": summary, "replay_s": replay_s,
+        "open_loop_floor": {level: floor.tolist() for level, floor in floors.items()},
+        "total_s": time.perf_counter() - started,
+        "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                    "devices": [str(d) for d in jax.devices()]},
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+    }
+    (args.out / "yardstick.json").write_text(json.dumps(document, indent=1))
+    (args.out / "yardstick.md").write_text(markdown(summary, args.starts))
+    figure(summary, args.out / "yardstick.png")
+    print(markdown(summary, args.starts))
+    levels = ", ".join(f"{level} {seconds:.0f} s" for level, seconds in timings.items())
+    print(f"searched in {sum(timings.values()):.0f} s ({levels}), replays {replay_s:.0f} s; "
+          f"written to {args.out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
