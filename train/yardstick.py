@@ -156,7 +156,7 @@ def summarise(level_results: dict[str, dict], n_resamples: int = stats.N_RESAMPL
     weights = planning.case_weights()
     rows = []
     for c, label in enumerate(CASE_LABELS):
-        row: dict[str, Any] = {"case": label}
+        row: dict[str, Any] = {"label": label}
         for level, result in level_results.items():
             returns = result["returns"][:, c]
             interval = stats.mean_ci(returns[1:], n_resamples=n_resamples)
@@ -196,7 +196,7 @@ def markdown(summary: dict, num_starts: int) -> str:
         "value of sharing (V_intent - V_none) |",
         "|---|---|---|---|---|"]
     for row in summary["rows"]:
-        lines.append(f"| {row['case']} | {cell(row['case'])} | {cell(row['intent'])} | "
+        lines.append(f"| {row['label']} | {cell(row['case'])} | {cell(row['intent'])} | "
                      f"{cell(row['none'])} | {cell(row['sharing_value'])} |")
     o = summary["overall"]
     for key, name in (("nominal_mean", "mean over the 10 cases, nominal"),
@@ -231,12 +231,12 @@ def figure(summary: dict, path: Path) -> None:
         ax.bar(x + (k - 1) * 0.27, nominal, 0.27, label=name)
         ax.errorbar(x + (k - 1) * 0.27, mean, yerr=errors, fmt="none", color="k", lw=0.8,
                     capsize=2)
-    ax.set_xticks(x, [r["case"] for r in rows], rotation=30, ha="right")
+    ax.set_xticks(x, [r["label"] for r in rows], rotation=30, ha="right")
     ax.set_ylabel("return (planner)")
     ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
     ax.legend(ncol=3, loc="lower right")
-    ax.set_title("What the intent is worth to a receiver that plans: bars nominal start, "
-                 "whiskers jittered starts' 95 % CI")
+    ax.set_title("A receiver that plans (bars: nominal start; whiskers: jittered starts' "
+                 "95 % CI)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
