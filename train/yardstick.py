@@ -3,6 +3,7 @@
     python -m train.yardstick                          # nominal + 100 jittered starts
     python -m train.yardstick --starts 20 --out DIR    # fewer starts
     python -m train.yardstick --reference-starts 0     # skip highway-env's replay
+    python -m train.yardstick --report                 # tables and figure from the JSON
 
 For each of the 10 intent cases, from the nominal start and from `--starts` jittered ones, the
 best return `jaxmerge.planning` finds for a receiver that knows the case (V_case), the intent
@@ -60,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--chunk", type=int, default=32, help="starts searched per call "
                         "(memory: ~40 MB per start at the default widths)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
+    parser.add_argument("--report", action="store_true", help="rebuild yardstick.md and "
+                        "yardstick.png from --out's yardstick.json, searching nothing")
     return parser
 
 
@@ -233,8 +236,8 @@ def figure(summary: dict, path: Path) -> None:
                     capsize=2)
     ax.set_xticks(x, [r["label"] for r in rows], rotation=30, ha="right")
     ax.set_ylabel("return (planner)")
-    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
-    ax.legend(ncol=3, loc="lower right")
+    ax.set_ylim(min(0.0, ax.get_ylim()[0]), 4.7)
+    ax.legend(ncol=3, loc="upper right")
     ax.set_title("A receiver that plans (bars: nominal start; whiskers: jittered starts' "
                  "95 % CI)", fontsize=10)
     fig.tight_layout()
@@ -244,6 +247,17 @@ def figure(summary: dict, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.report:
+        path = args.out / "yardstick.json"
+        if not path.exists():
+            print(f"error: {path} does not exist (run without --report first)",
+                  file=sys.stderr)
+            return 2
+        document = json.loads(path.read_text())
+        (args.out / "yardstick.md").write_text(markdown(document["summary"],
+                                                        document["starts"]["jittered"]))
+        figure(document["summary"], args.out / "yardstick.png")
+        return 0
     for name in ("starts", "reference_starts"):
         if getattr(args, name) < 0:
             print(f"error: --{name.replace('_', '-')} must be >= 0", file=sys.stderr)
