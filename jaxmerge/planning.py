@@ -726,6 +726,56 @@ class Planner:
             fullest_room=float(out["fullest_room"]), steps=int(out["steps"]))
 
 
+# The nominal start is searched once more, wider, guided by the first search's policy (which
+# the wider search then keeps within reach), where the level's width left value behind
+# (measured from the nominal start, weighted: "none" 2.928 -> 3.014; "case" and "intent"
+# unchanged from width 64 to 512; docs/yardstick.md).
+REFINE_CONFIGS = {"case": (), "intent": (),
+                  "none": (SearchConfig(width=256, reserve=64, reserve_children=3),)}
+
+
+def search_starts(level: str, states: EnvState, guide=None, chunk: int = 32,
+                  progress=None) -> SearchResult:
+    """The level's best policies from P starts (leaves (P, C, ...), the first the nominal one),
+    as the yardstick and the demonstrations search them.
+
+    The first start: the level's search (`LEVEL_CONFIGS`), guided by `guide` ((C, H), e.g. the
+    best open-loop plan) if given, then each of `REFINE_CONFIGS[level]` guided by the policy so
+    far. The other starts, `chunk` per call (the last padded with repeats, so that every call
+    has one shape), guided by the first start's policy (and `guide`): each start's values are
+    at least what those policies score there. `progress(message)` hears of each call.
+    """
+    say = progress or (lambda message: None)
+    planner = Planner(config=LEVEL_CONFIGS[level])
+    first_states = jax.tree.map(lambda x: x[:1], states)
+    guides = None if guide is None else np.asarray(guide)[None]
+    results = [planner.search(level, first_states, guides=guides)]
+    for config in REFINE_CONFIGS[level]:
+        results[0] = Planner(config=config).search(level, first_states,
+                                                   guides=results[0].actions[0][None])
+    say(f"  {level}: first start searched, value {results[0].value[0]:.3f}")
+    guides = np.stack([results[0].actions[0]] + ([] if guide is None else [guide]))
+    num_starts = states.step_count.shape[0]
+    for first in range(1, num_starts, chunk):
+        index = np.minimum(np.arange(first, first + chunk), num_starts - 1)
+        part = planner.search(level, jax.tree.map(lambda x, i=index: x[i], states),
+                              guides=guides)
+        keep = min(chunk, num_starts - first)
+        results.append(dataclasses.replace(part, value=part.value[:keep],
+                                           returns=part.returns[:keep],
+                                           actions=part.actions[:keep]))
+        say(f"  {level}: starts {first + 1}-{first + keep} of {num_starts} searched")
+    return dataclasses.replace(
+        results[0],
+        value=np.concatenate([r.value for r in results]),
+        returns=np.concatenate([r.returns for r in results]),
+        actions=np.concatenate([r.actions for r in results]),
+        partition_violations=max(r.partition_violations for r in results),
+        split_margin=min(r.split_margin for r in results),
+        fullest_room=max(r.fullest_room for r in results),
+        steps=max(r.steps for r in results))
+
+
 # --------------------------------------------------------------------------------------------
 # Replays: the policies found, run again in the JAX simulator and in highway-env.
 # --------------------------------------------------------------------------------------------

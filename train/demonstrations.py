@@ -95,18 +95,16 @@ def record(env: IntentMerge, states, actions) -> Demonstrations:
 def planner_demonstrations(sharing: bool, num_starts: int = 7,
                            seed: int = DEMONSTRATION_SEED,
                            cases: Sequence[int] = tuple(range(len(sc.CASES))),
-                           env: IntentMerge | None = None,
-                           config: planning.SearchConfig | None = None) -> Demonstrations:
+                           env: IntentMerge | None = None) -> Demonstrations:
     """The planner's episodes of every case from the nominal start and `num_starts` jittered
-    ones: the "intent" level's policies with sharing, the "none" level's without; the
-    observations as the run sees them. D = (num_starts + 1) x len(cases) episodes."""
+    ones (`planning.search_starts`): the "intent" level's policies with sharing, the "none"
+    level's without; the observations as the run sees them. D = (num_starts + 1) x
+    len(cases) episodes."""
     env = env or IntentMerge()
     level = "intent" if sharing else "none"
-    planner = planning.Planner(env, config or planning.LEVEL_CONFIGS[level],
-                               tuple(range(len(sc.CASES))))
     starts = planning.jittered_starts(num_starts, seed)
-    states = planning.start_states(env, starts, planner.cases)
-    result = planner.search(level, states)
+    states = planning.start_states(env, starts, tuple(range(len(sc.CASES))))
+    result = planning.search_starts(level, states, chunk=max(num_starts, 1))
     cases = list(cases)
     chosen = jax.tree.map(lambda x: x[:, cases].reshape((-1,) + x.shape[2:]), states)
     chosen = chosen.replace(sharing=jnp.full(chosen.sharing.shape, sharing))

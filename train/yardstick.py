@@ -26,7 +26,6 @@ starts: a receiver that does not know the case must face its cases from one plac
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
@@ -64,59 +63,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--report", action="store_true", help="rebuild yardstick.md and "
                         "yardstick.png from --out's yardstick.json, searching nothing")
     return parser
-
-
-# The nominal start is searched once more, wider, guided by the first search's policy (which
-# the wider search then keeps within reach): where the level's width left value behind
-# (measured: "none" 2.928 -> 3.014 weighted; "case" and "intent" unchanged from width 64 to 512).
-REFINE_CONFIGS = {"case": (), "intent": (),
-                  "none": (planning.SearchConfig(width=256, reserve=64, reserve_children=3),)}
-
-
-def search_level(level: str, states, guide: np.ndarray, chunk: int,
-                 progress=print) -> tuple[dict, float]:
-    """The level's search over every start (leaves (P, C, ...), the nominal start first).
-
-    The nominal start first: the level's search (`planning.LEVEL_CONFIGS`) guided by the
-    level's best open-loop plan (`guide`, (C, H)), then each of `REFINE_CONFIGS[level]` guided
-    by the policy so far. Then the jittered starts, `chunk` per call (the last padded with
-    repeats, so that every call has one shape), guided by the nominal start's policy and the
-    open-loop plan: each start's values are then at least what those policies score there.
-    Returns the `SearchResult` fields stacked over the starts, and the time taken (s,
-    compilation included).
-    """
-    start_time = time.perf_counter()
-    planner = planning.Planner(config=planning.LEVEL_CONFIGS[level])
-    nominal_states = jax.tree.map(lambda x: x[:1], states)
-    results = [planner.search(level, nominal_states, guides=guide[None])]
-    for config in REFINE_CONFIGS[level]:
-        results[0] = planning.Planner(config=config).search(
-            level, nominal_states, guides=results[0].actions[0][None])
-    progress(f"  {level}: nominal start searched, value {results[0].value[0]:.3f} "
-             f"({time.perf_counter() - start_time:.0f} s)")
-    guides = np.stack([results[0].actions[0], guide])
-    num_starts = states.step_count.shape[0]
-    for first in range(1, num_starts, chunk):
-        index = np.minimum(np.arange(first, first + chunk), num_starts - 1)
-        part = planner.search(level, jax.tree.map(lambda x, i=index: x[i], states),
-                              guides=guides)
-        keep = min(chunk, num_starts - first)
-        results.append(dataclasses.replace(part, value=part.value[:keep],
-                                           returns=part.returns[:keep],
-                                           actions=part.actions[:keep]))
-        progress(f"  {level}: starts {first + 1}-{first + keep} of {num_starts} searched "
-                 f"({time.perf_counter() - start_time:.0f} s)")
-    merged = {
-        "value": np.concatenate([r.value for r in results]),
-        "returns": np.concatenate([r.returns for r in results]),
-        "actions": np.concatenate([r.actions for r in results]),
-        "partition": results[0].partition,
-        "partition_violations": max(r.partition_violations for r in results),
-        "split_margin": min(r.split_margin for r in results),
-        "fullest_room": max(r.fullest_room for r in results),
-        "steps": max(r.steps for r in results),
-    }
-    return merged, time.perf_counter() - start_time
 
 
 def check_replays(level_results: dict[str, dict], states, starts, reference_starts: int,
@@ -284,8 +230,13 @@ def main(argv: list[str] | None = None) -> int:
               f"({time.perf_counter() - floor_start:.0f} s)", flush=True)
         for level in planning.LEVELS:
             guide, floors[level] = planning.open_loop_guide(level, scores, plans)
-            results[level], timings[level] = search_level(
-                level, states, guide, args.chunk, progress=lambda m: print(m, flush=True))
+            level_start = time.perf_counter()
+            result = planning.search_starts(level, states, guide, args.chunk,
+                                            progress=lambda m: print(m, flush=True))
+            timings[level] = time.perf_counter() - level_start
+            results[level] = {k: getattr(result, k) for k in (
+                "value", "returns", "actions", "partition", "partition_violations",
+                "split_margin", "fullest_room", "steps")}
             if results[level]["partition_violations"] > 0:
                 print(f"error: the {level} partition does not hold (observation difference "
                       f"{results[level]['partition_violations']:.2e})", file=sys.stderr)
@@ -304,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         "cases": list(CASE_LABELS), "weights": planning.case_weights().tolist(),
         "levels": {level: {
             "config": {k: v for k, v in vars(planning.LEVEL_CONFIGS[level]).items()},
+            "refine": [vars(c) for c in planning.REFINE_CONFIGS[level]],
             "search_s": timings[level], "checks": checks[level],
             **{k: (v.tolist() if isinstance(v, np.ndarray) else v)
                for k, v in results[level].items()}} for level in results},
