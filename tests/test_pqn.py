@@ -4,11 +4,13 @@ schedules, the best-policy selection, and that it learns."""
 
 from __future__ import annotations
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train_toy_env import LENGTH, ChainEnv
+from test_train_toy_env import LENGTH, STEP_COST, ChainEnv, ChainState
 
 from train import agents
 from train.agents.dqn.config import DQNConfig
@@ -256,3 +258,78 @@ def test_configs_load_by_their_algorithm():
     legacy = agents.preset("paper").to_dict()
     del legacy["algorithm"]  # config files written before PQN
     assert agents.config_from_dict(legacy) == agents.preset("paper")
+
+
+# ------------------------------------------------------------------ planner demonstrations
+def chain_demonstrations(env, action: int):
+    """Two hand-made demonstrated episodes of the chain from cells 0 and 1, rows (2, 5):
+    `action` 3 walks to the goal (the optimum; the episode from cell 1 ends a row early), 2
+    stays put (never optimal)."""
+    from train.demonstrations import Demonstrations
+
+    def observe(position, time):
+        return env.observe(ChainState(position=jnp.int32(position), time=jnp.int32(time),
+                                      episode_return=jnp.float32(0.0)))
+
+    steps = LENGTH - 1
+    rows = {"obs": [], "next_obs": [], "reward": [], "terminated": [], "valid": []}
+    for start, t in itertools.product((0, 1), range(steps)):
+        position = start + t if action == 3 else start
+        moved = position + 1 if action == 3 else position
+        rows["obs"].append(observe(position, t))
+        rows["next_obs"].append(observe(moved, t + 1))
+        rows["reward"].append(-STEP_COST + (1.0 if moved == LENGTH - 1 else 0.0))
+        rows["terminated"].append(moved == LENGTH - 1)
+        rows["valid"].append(position < LENGTH - 1)
+    rows = {name: np.array(value).reshape((2, steps) + np.shape(value[0]))
+            for name, value in rows.items()}
+    return Demonstrations(
+        obs=jnp.asarray(rows["obs"], jnp.float32), action=jnp.full((2, steps), action),
+        reward=jnp.asarray(rows["reward"], jnp.float32),
+        terminated=jnp.asarray(rows["terminated"]), done=jnp.asarray(rows["terminated"]),
+        next_obs=jnp.asarray(rows["next_obs"], jnp.float32), valid=jnp.asarray(rows["valid"]),
+        returns=jnp.zeros((2,), jnp.float32))
+
+
+DEMO_CONFIG = CONFIG.replace(num_iterations=40, select_every=0, demo_starts=1, demo_batch=16,
+                             demo_weight=5.0, demo_margin=0.5)
+
+
+def test_demonstrations_make_their_scenarios_actions_greedy(env):
+    # Without sharing the demonstrations stay put (action 2), with sharing they walk right (3):
+    # each run learns its own scenario's, and the margin loss makes them greedy on their
+    # states even where the rollouts say another action is better.
+    pair = [chain_demonstrations(env, action) for action in (2, 3)]
+    demos = jax.tree.map(lambda *xs: jnp.stack(xs), *pair)
+    trainer = Trainer(DEMO_CONFIG, env, demonstrations=demos)
+    params = stack_trees([env.default_params.replace(sharing=jnp.bool_(s)) for s in (False, True)])
+    state, _ = jax.jit(jax.vmap(trainer.train))(
+        jnp.stack([jax.random.key(5), jax.random.key(5)]), params)
+    for run, demo in enumerate(pair):
+        greedy = np.argmax(np.asarray(trainer.apply(run_slice(state.params, run), demo.obs)), -1)
+        valid = np.asarray(demo.valid)
+        assert np.all(greedy[valid] == np.asarray(demo.action)[valid]), (run, greedy)
+
+
+def test_demonstrations_of_weight_zero_change_nothing(env):
+    demos = jax.tree.map(lambda *xs: jnp.stack(xs),
+                         *[chain_demonstrations(env, 2), chain_demonstrations(env, 2)])
+    base = CONFIG.replace(num_iterations=10, select_every=0)
+    plain, _ = jax.jit(make_train(base, env))(jax.random.key(2))
+    weightless = Trainer(base.replace(demo_starts=1, demo_weight=0.0), env,
+                         demonstrations=demos)
+    state, _ = jax.jit(weightless.train)(jax.random.key(2))
+    # The demonstrations' losses enter with weight 0: the same run, up to the float
+    # reassociation of a differently fused program (measured: equal or within 1e-7).
+    for a, b in zip(jax.tree.leaves(plain.params), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_planner_preset_is_the_pqn_preset_with_demonstrations():
+    planner, plain = agents.preset("pqn-planner", 4096), agents.preset("pqn", 4096)
+    assert planner.diff(plain) == {"demo_starts": (8, 0)}
+    assert planner.preset == "pqn-planner"
+    old = plain.to_dict()
+    for name in ("demo_starts", "demo_batch", "demo_weight", "demo_margin"):
+        del old[name]  # runs written before the demonstrations
+    assert PQNConfig.from_dict(old) == plain

@@ -15,8 +15,13 @@ Demonstrations are not the evaluation's starts: they come from starts drawn for 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import hashlib
+import os
+import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import flax.struct
 import jax
@@ -141,3 +146,55 @@ def margin_loss(q_values: jax.Array, action: jax.Array, margin, valid: jax.Array
     loss = jnp.max(shifted, axis=-1) - demonstrated
     weight = valid.astype(loss.dtype)
     return jnp.sum(loss * weight) / jnp.maximum(jnp.sum(weight), 1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# The learners' copy: both scenarios' demonstrations, searched once and kept on disk.
+# --------------------------------------------------------------------------------------------
+CACHE_ENV = "JAXMERGE_DEMONSTRATIONS_CACHE"
+DEFAULT_CACHE = Path.home() / ".cache" / "jaxmerge" / "demonstrations"
+
+
+def _source_digest() -> str:
+    """A digest of the simulator's and the planner's source (jaxmerge/*.py) and this module:
+    demonstrations searched by other code are searched again."""
+    digest = hashlib.sha256()
+    package = Path(planning.__file__).parent
+    for path in sorted(package.glob("*.py")) + [Path(__file__)]:
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def cache_path(num_starts: int, seed: int = DEMONSTRATION_SEED) -> Path:
+    """Where `scenario_demonstrations(num_starts, seed)` is kept (`$JAXMERGE_DEMONSTRATIONS_CACHE`
+    or ~/.cache/jaxmerge/demonstrations)."""
+    root = Path(os.environ.get(CACHE_ENV) or DEFAULT_CACHE)
+    return root / f"starts{num_starts}-seed{seed}-{_source_digest()}.npz"
+
+
+@functools.lru_cache(maxsize=4)
+def scenario_demonstrations(num_starts: int, seed: int = DEMONSTRATION_SEED,
+                            progress=print) -> Demonstrations:
+    """Both scenarios' planner demonstrations, leaves (2, D, H, ...): index 0 without sharing
+    (the "none" level's policies, observations without the intent), 1 with (the "intent"
+    level's). Searched on first use (minutes on 2 cores: `progress` says so) and then read
+    from `cache_path` (and kept in memory for the process)."""
+    path = cache_path(num_starts, seed)
+    fields = [f.name for f in dataclasses.fields(Demonstrations)]
+    if path.exists():
+        with np.load(path) as data:
+            return Demonstrations(**{name: jnp.asarray(data[name]) for name in fields})
+    progress(f"planner demonstrations: searching {num_starts + 1} starts x 10 cases in both "
+             f"scenarios (once; kept in {path.parent})")
+    started = time.perf_counter()
+    pair = [planner_demonstrations(sharing, num_starts, seed) for sharing in (False, True)]
+    demos = jax.tree.map(lambda *xs: jnp.stack(xs), *pair)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".partial.npz")
+    np.savez(partial, **{name: np.asarray(getattr(demos, name)) for name in fields})
+    partial.replace(path)  # an interrupted search leaves no file that looks complete
+    progress(f"planner demonstrations: {time.perf_counter() - started:.0f} s; mean return "
+             f"without sharing {float(pair[0].returns.mean()):.3f}, with "
+             f"{float(pair[1].returns.mean()):.3f}")
+    return demos

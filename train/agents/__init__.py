@@ -7,6 +7,8 @@ A config (`DQNConfig`, `PQNConfig`) names its learner (`config.algorithm`); the 
 - `pqn`: PQN, Q(lambda) over short rollouts of many envs, no target network; here with a
   replay of the last few rollouts (the default of `python -m train.dqn` and
   `python -m train.reproduce`);
+- `pqn-planner`: the `pqn` preset learning also from the planner's demonstrations
+  (`jaxmerge.planning`'s best policies with the run's information; DQfD's losses);
 - `fast`: the SB3-shaped DQN with parallel envs and 3.3x fewer updates than the paper;
 - `paper`: the paper's SB3 DQN, exactly (one env, 40,000 steps).
 
@@ -26,7 +28,7 @@ from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.pqn import config as pqn_config
 from train.agents.pqn.config import PQNConfig
 
-PRESETS = ("pqn", "fast", "paper")
+PRESETS = ("pqn", "pqn-planner", "fast", "paper")
 ALGORITHMS = {"pqn": PQNConfig, "dqn": DQNConfig, "intent_choice": IntentChoiceConfig}
 AgentConfig = DQNConfig | PQNConfig | IntentChoiceConfig
 
@@ -35,6 +37,8 @@ def preset(name: str, n_envs: int | None = None) -> AgentConfig:
     """A preset by name (`PRESETS`) at `n_envs` envs per run (default: the preset's)."""
     if name == "pqn":
         return pqn_config.pqn() if n_envs is None else pqn_config.pqn(n_envs)
+    if name == "pqn-planner":
+        return pqn_config.pqn_planner() if n_envs is None else pqn_config.pqn_planner(n_envs)
     if name in dqn_config.PRESETS:
         return dqn_config.preset(name, n_envs)
     raise ValueError(f"unknown preset {name!r}; choose one of {PRESETS}")

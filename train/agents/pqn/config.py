@@ -70,6 +70,17 @@ class PQNConfig(LearnerConfig):
             `best_model_save_path`); 0: the run's result is its last parameters.
         select_starts: jittered starts per case in each selection score (drawn from the
             run's own key, never the evaluation's starts).
+        demo_starts: 0, or learn also from the planner's demonstrations
+            (`train.demonstrations.scenario_demonstrations`: `jaxmerge.planning`'s best
+            policies, with the information the run has, from the nominal start and this many
+            jittered ones of every case; the model is used to make them): every gradient step
+            adds, weighted by `demo_weight`, the TD loss of `demo_batch` demonstrated
+            transitions (their Q(lambda) targets along the planner's episode, recomputed
+            each iteration) and DQfD's large-margin loss (Hester et al. 2018) with margin
+            `demo_margin`, which makes the planner's actions greedy.
+        demo_batch: demonstrated transitions per gradient step.
+        demo_weight: weight of the demonstrations' two losses.
+        demo_margin: the margin loss's margin (reward units; Q-values here are 0-4).
         preset: the preset this config was made from (informative; "custom" otherwise).
     """
 
@@ -96,20 +107,29 @@ class PQNConfig(LearnerConfig):
     exploration_duration_mu: float = 1.5
     select_every: int = 0
     select_starts: int = 4
+    demo_starts: int = 0
+    demo_batch: int = 128
+    demo_weight: float = 1.0
+    demo_margin: float = 0.1
     preset: str = "custom"
 
     algorithm: ClassVar[str] = "pqn"
     LEGACY_ALGORITHM: ClassVar[str] = "pqn"
+    # Runs written before the demonstrations had none.
+    ADDED_FIELDS: ClassVar[dict] = {"demo_starts": 0, "demo_batch": 128, "demo_weight": 1.0,
+                                    "demo_margin": 0.1}
 
     def __post_init__(self):
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         for name in ("n_envs", "rollout_steps", "num_iterations", "epochs", "minibatches",
-                     "replay_rollouts", "select_starts"):
+                     "replay_rollouts", "select_starts", "demo_batch"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not isinstance(self.select_every, int) or self.select_every < 0:
-            raise ValueError(f"select_every must be an int >= 0, got {self.select_every!r}")
+        for name in ("select_every", "demo_starts"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be non-empty and positive, got "
                              f"{self.hidden_sizes}")
@@ -131,6 +151,9 @@ class PQNConfig(LearnerConfig):
                              f"{self.exploration_duration_mu}")
         if not self.exploration_spread >= 0.0:
             raise ValueError(f"exploration_spread must be >= 0, got {self.exploration_spread}")
+        for name in ("demo_weight", "demo_margin"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("learning_rate", "max_grad_norm", "adam_eps"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -174,7 +197,7 @@ class PQNConfig(LearnerConfig):
         return ("pqn", self.hidden_sizes, self.layer_norm, self.n_envs, self.rollout_steps,
                 self.epochs, self.minibatches, self.replay_rollouts, self.loss,
                 self.select_every, self.select_starts, self.exploration_duration_mu > 0,
-                self.trace)
+                self.trace, self.demo_starts, self.demo_batch)
 
 
 # The preset, measured at two scales (docs/presets.md, "How the PQN preset was chosen"): 64 envs
@@ -209,3 +232,16 @@ def pqn(n_envs: int = PQN_N_ENVS) -> PQNConfig:
                      num_iterations=scale["num_iterations"],
                      replay_rollouts=scale["replay_rollouts"], epochs=scale["epochs"],
                      minibatches=transitions // batch, preset="pqn")
+
+
+# PQN that also learns from the planner's demonstrations (docs/presets.md, "Planner
+# demonstrations"): the planner's best policies from the nominal and 8 jittered starts of
+# every case, with the information the run has (`jaxmerge.planning`'s "intent" level with
+# sharing, "none" without). Training uses the exact model through them: the name says so.
+PLANNER_DEMO_STARTS = 8
+
+
+def pqn_planner(n_envs: int = PQN_N_ENVS) -> PQNConfig:
+    """The `pqn` preset at `n_envs` envs per run, learning also from the planner's
+    demonstrations (`PLANNER_DEMO_STARTS` jittered starts per case besides the nominal)."""
+    return pqn(n_envs).replace(demo_starts=PLANNER_DEMO_STARTS, preset="pqn-planner")

@@ -40,8 +40,17 @@ from jaxmerge import scenario as sc
 from train.agents.pqn.config import MAX_EXPLORATION_DURATION, PQNConfig
 from train.agents.pqn.losses import pqn_loss, q_lambda_targets
 from train.batched import TrainerBase, as_key, constrain_env
+from train.demonstrations import (
+    Demonstrations,
+    demonstration_targets,
+    margin_loss,
+    scenario_demonstrations,
+)
 from train.networks import init_params
 
+# fold_in tag of the demonstrations' draws (a stream of the shuffle key: runs without
+# demonstrations draw exactly what they drew before there were any).
+DEMONSTRATION_STREAM = 2**20
 METRIC_NAMES = ("episodes", "return_sum", "length_sum", "crashes", "merges", "loss", "q_mean",
                 "epsilon", "updates", "select_score", "best_score")
 
@@ -102,13 +111,15 @@ class Hyper:
     exploration_final_eps: jax.Array
     exploration_fraction: jax.Array
     exploration_spread: jax.Array
+    demo_weight: jax.Array
+    demo_margin: jax.Array
     num_iterations: jax.Array  # () int32
 
     @classmethod
     def of(cls, config: PQNConfig) -> Hyper:
         floats = ("learning_rate", "learning_rate_final", "max_grad_norm", "adam_eps", "gamma",
                   "lam", "exploration_initial_eps", "exploration_final_eps",
-                  "exploration_fraction", "exploration_spread")
+                  "exploration_fraction", "exploration_spread", "demo_weight", "demo_margin")
         return cls(**{name: jnp.asarray(getattr(config, name), jnp.float32) for name in floats},
                    num_iterations=jnp.asarray(config.num_iterations, jnp.int32))
 
@@ -127,6 +138,16 @@ class Trainer(TrainerBase):
 
     Hyper = Hyper
     metric_names = METRIC_NAMES
+
+    def __init__(self, config: PQNConfig, env=None, env_params=None, mesh=None,
+                 demonstrations: Demonstrations | None = None):
+        """`demonstrations`: with `config.demo_starts`, both scenarios' (leaves (2, D, H, ...),
+        index int(sharing)); default `scenario_demonstrations(config.demo_starts)` (searched
+        once, then read from disk)."""
+        super().__init__(config, env, env_params, mesh)
+        if config.demo_starts and demonstrations is None:
+            demonstrations = scenario_demonstrations(config.demo_starts)
+        self.demonstrations = demonstrations if config.demo_starts else None
 
     def init(self, key: jax.Array, env_params=None) -> PQNState:
         """A fresh run from its key: network, optimiser, reset envs."""
@@ -248,18 +269,49 @@ class Trainer(TrainerBase):
         return {k: jax.lax.dynamic_update_slice_in_dim(replay[k], new[k], start, axis=0)
                 for k in replay}
 
-    def _update(self, state: PQNState, t: jax.Array, hyper: Hyper):
+    def _run_demonstrations(self, params, env_params, hyper: Hyper):
+        """The run's demonstrations as rows {"obs" (R, obs_dim), "action", "target", "valid"
+        (R,)}, R = D x H: its scenario's (with or without sharing), their Q(lambda) targets
+        under the current `params`."""
+        sharing = (env_params.sharing if hasattr(env_params, "sharing")
+                   else env_params.env.sharing)  # IntentMerge's params, or a wrapper's
+        demos = jax.tree.map(lambda pair: jnp.where(sharing, pair[1], pair[0]),
+                             self.demonstrations)
+        targets = demonstration_targets(self.apply, params, demos, hyper.gamma, hyper.lam)
+        rows = demos.valid.size
+        return {"obs": demos.obs.reshape(rows, -1), "action": demos.action.reshape(rows),
+                "target": targets.reshape(rows), "valid": demos.valid.reshape(rows)}
+
+    def _loss(self, params, batch, demos, demo_key, hyper: Hyper):
+        """The rollouts' TD loss; with demonstrations, plus `demo_weight` x (their TD loss +
+        the margin loss) on `demo_batch` of their rows drawn from `demo_key`."""
+        c = self.config
+        loss, q = pqn_loss(params, self.network.apply, batch["obs"], batch["action"],
+                           batch["target"], c.loss, batch["valid"])
+        if demos is None:
+            return loss, q
+        rows = jax.random.categorical(demo_key, jnp.where(demos["valid"], 0.0, -jnp.inf),
+                                      shape=(c.demo_batch,))
+        d = jax.tree.map(lambda x: x[rows], demos)
+        demo_td, _ = pqn_loss(params, self.network.apply, d["obs"], d["action"], d["target"],
+                              c.loss, d["valid"])
+        margin = margin_loss(self.apply(params, d["obs"]), d["action"], hyper.demo_margin,
+                             d["valid"])
+        return loss + hyper.demo_weight * (demo_td + margin), q
+
+    def _update(self, state: PQNState, t: jax.Array, hyper: Hyper, demos=None):
         """`epochs` shuffled passes of `replay_rollouts x minibatches` gradient steps over the
-        kept rollouts (rows not yet written are masked out of the loss)."""
+        kept rollouts (rows not yet written are masked out of the loss); `demos` (rows of
+        `_run_demonstrations`) or None."""
         c = self.config
         size = c.replay_rollouts * c.rollout_steps * c.n_envs
         shuffle_key = jax.random.fold_in(state.shuffle_key, t)
+        demo_key = jax.random.fold_in(shuffle_key, DEMONSTRATION_STREAM)
 
         def minibatch_step(carry, batch):
             params, opt_state, num_updates = carry
-            (loss, q), grads = jax.value_and_grad(pqn_loss, has_aux=True)(
-                params, self.network.apply, batch["obs"], batch["action"], batch["target"],
-                c.loss, batch["valid"])
+            (loss, q), grads = jax.value_and_grad(self._loss, has_aux=True)(
+                params, batch, demos, jax.random.fold_in(demo_key, num_updates), hyper)
             optimizer = make_optimizer(hyper, self.learning_rate(num_updates, hyper))
             updates, opt_state = optimizer.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state, num_updates + 1), (
@@ -336,7 +388,9 @@ class Trainer(TrainerBase):
         targets = q_lambda_targets(rollout["reward"], rollout["terminated"], rollout["done"],
                                    next_value, h.gamma, h.lam, next_greedy)
         state = state.replace(replay=self._store(state.replay, rollout, targets, t))
-        state, (loss, q_mean) = self._update(state, t, h)
+        demos = (None if self.demonstrations is None
+                 else self._run_demonstrations(state.params, env_params, h))
+        state, (loss, q_mean) = self._update(state, t, h, demos)
         if self.config.select_every:
             state, select_score = self._select(state, t, env_params, h)
         else:
