@@ -108,10 +108,14 @@ class IntentMerge:
         return self.start(vehicles, intent, trigger_x, params.sharing)
 
     def reset(self, key, params: EnvParams):
-        """A start from the training distribution: intent uniform over the four, trigger uniform
-        over its three, humans jittered (unless `params.jitter` is off). Returns (obs, state)."""
+        """A start from the training distribution: intent uniform over the four (or over
+        `params.intents`), trigger uniform over its three, humans jittered (unless
+        `params.jitter` is off). Returns (obs, state)."""
         intent_key, trigger_key, start_key = jax.random.split(key, 3)
-        intent = jax.random.randint(intent_key, (), 0, len(sc.INTENTS))
+        # All four allowed (the paper's draw): exactly the draw there was before the mask.
+        intent = jnp.where(
+            jnp.all(params.intents), jax.random.randint(intent_key, (), 0, len(sc.INTENTS)),
+            jax.random.categorical(intent_key, jnp.where(params.intents, 0.0, -jnp.inf)))
         trigger_index = jax.random.randint(trigger_key, (), 0, 3)
         trigger_x = jnp.asarray(_TRIGGER_TABLE)[intent, trigger_index]
         return self._jittered_start(start_key, intent, trigger_x, params)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import chex
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxmerge import scenario as sc
@@ -118,7 +119,23 @@ class EnvParams:
     Attributes:
         sharing: () bool, AV 2 shares its intent (the paper's two scenarios).
         jitter: () bool, `reset` jitters the humans' starts (False gives nominal starts).
+        intents: (4,) bool, the intents `reset` draws from (`scenario.INTENTS` order; uniform
+            among them, then a trigger uniform over the intent's three): all four is the
+            paper's training distribution; one intent trains a receiver on its cases alone
+            (`intents_mask`).
     """
 
     sharing: chex.Array = struct.field(default_factory=lambda: jnp.asarray(True))
     jitter: chex.Array = struct.field(default_factory=lambda: jnp.asarray(True))
+    intents: chex.Array = struct.field(
+        default_factory=lambda: jnp.ones((len(sc.INTENTS),), bool))
+
+
+def intents_mask(names) -> np.ndarray:
+    """(4,) bool `EnvParams.intents` of intent names (e.g. ["SLOWER"]); an unknown or empty
+    list is an error naming the choices."""
+    names = list(names)
+    unknown = [name for name in names if name not in sc.INTENT_ID]
+    if unknown or not names:
+        raise ValueError(f"intents must be a non-empty list of {list(sc.INTENTS)}, got {names}")
+    return np.isin(np.arange(len(sc.INTENTS)), [sc.INTENT_ID[name] for name in names])

@@ -55,7 +55,25 @@ def test_targets_are_the_returns_with_lambda_one():
     demos = dm.Demonstrations(
         obs=obs, action=jnp.zeros((1, 3), jnp.int32), reward=jnp.array([[1.0, 2.0, 3.0]]),
         terminated=jnp.array([[False, False, True]]), done=jnp.array([[False, False, True]]),
-        next_obs=obs, valid=jnp.ones((1, 3), bool), returns=jnp.array([6.0]))
+        next_obs=obs, valid=jnp.ones((1, 3), bool), returns=jnp.array([6.0]),
+        intent=jnp.zeros((1,), jnp.int32))
     targets = dm.demonstration_targets(lambda p, o: jnp.zeros(o.shape[:-1] + (5,)), None,
                                        demos, 1.0, 1.0)
     np.testing.assert_allclose(np.asarray(targets), [[6.0, 5.0, 3.0]])
+
+
+def test_shipped_demonstrations_replay_to_the_planners_returns():
+    # The shipped actions, replayed in today's simulator, give the returns the planner found
+    # (else `scenario_demonstrations` would search again: a changed simulator shows here).
+    import json
+
+    data = json.loads(dm.SHIPPED.read_text())
+    pair = dm._from_file(data, progress=print)
+    assert pair is not None, "the shipped demonstrations no longer replay to their returns"
+    starts = data["num_starts"] + 1
+    assert pair.obs.shape[:3] == (2, starts * len(sc.CASES), sc.MAX_EPISODE_STEPS)
+    # Their intents, the case varying fastest.
+    np.testing.assert_array_equal(np.asarray(pair.intent[1, :len(sc.CASES)]),
+                                  [sc.INTENT_ID[name] for name, _ in sc.CASES])
+    returns = np.asarray(pair.returns).mean(axis=1)
+    assert returns[1] >= returns[0]  # information never hurts the planner

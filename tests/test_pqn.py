@@ -288,7 +288,7 @@ def chain_demonstrations(env, action: int):
         reward=jnp.asarray(rows["reward"], jnp.float32),
         terminated=jnp.asarray(rows["terminated"]), done=jnp.asarray(rows["terminated"]),
         next_obs=jnp.asarray(rows["next_obs"], jnp.float32), valid=jnp.asarray(rows["valid"]),
-        returns=jnp.zeros((2,), jnp.float32))
+        returns=jnp.zeros((2,), jnp.float32), intent=jnp.zeros((2,), jnp.int32))
 
 
 DEMO_CONFIG = CONFIG.replace(num_iterations=40, select_every=0, demo_starts=1, demo_batch=16,

@@ -250,3 +250,42 @@ def test_table1_refuses_a_summary_of_other_runs(rep):
     evaluation["summary"]["sharing"][3]["nominal_return_mean"] += 1.0
     with pytest.raises(ValueError, match="LANE_LEFT@280"):
         rep.table_rows(evaluation)
+
+
+def test_table1_yardsticks_the_planner_and_the_specialists(rep, tmp_path):
+    """The specialists' per-case figures come from the runs of the case's intent; the
+    planner's values from the yardstick file; both appear beside the trained returns."""
+    from train.evaluation import CASE_LABELS
+
+    intents = ("IDLE", "LANE_LEFT", "FASTER", "SLOWER")
+    runs = [{"run": r, "seed": r % SEEDS, "sharing": True, "intents": [intents[r // SEEDS]]}
+            for r in range(4 * SEEDS)]
+    returns = np.zeros((4 * SEEDS, len(CASE_LABELS)))
+    for r, run in enumerate(runs):  # each specialist scores 1 + its intent's index + seed/10
+        returns[r] = 1.0 + intents.index(run["intents"][0]) + run["seed"] / 10
+    specialists = {"runs": runs, "nominal": {"return": returns.tolist(),
+                                             "crashed": np.zeros_like(returns, bool).tolist()}}
+    figures = rep.specialist_figures(specialists)
+    for (intent, _), row in zip(rep.sc.CASES, figures, strict=True):
+        expected = 1.0 + intents.index(intent) + np.mean(range(SEEDS)) / 10
+        assert row["specialist_reward_mean"] == pytest.approx(expected)
+        assert row["specialist_seeds"] == SEEDS
+    yardstick = tmp_path / "yardstick.json"
+    yardstick.write_text(json.dumps({"summary": {"rows": [
+        {"label": label, **{level: {"nominal": 3.0 + 0.1 * i + d} for level, d in
+                            (("case", 0.2), ("intent", 0.1), ("none", 0.0))}}
+        for i, label in enumerate(CASE_LABELS)]}}))
+    planner = rep.planner_values(yardstick)
+    assert planner[2]["v_intent"] == pytest.approx(3.3)
+    text = rep.write_results(tmp_path, hand_made_evaluation(), "t", SEEDS, {}, "complete",
+                             specialists, planner)
+    assert "What the intent is worth" in text and "V_intent" in text
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["rows"][7]["specialist_reward_mean"] == pytest.approx(
+        figures[7]["specialist_reward_mean"])
+    assert summary["aggregate"]["v_none"] == pytest.approx(np.mean([r["v_none"]
+                                                                    for r in planner]))
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text(json.dumps({"summary": {"rows": [{"label": "IDLE"}]}}))
+    with pytest.raises(ValueError, match="10 of the scenario"):
+        rep.planner_values(wrong)

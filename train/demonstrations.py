@@ -11,16 +11,22 @@ TD targets and a large-margin loss that makes their actions greedy).
 
 Demonstrations are not the evaluation's starts: they come from starts drawn for them
 (`planning.jittered_starts` with their own seed), the nominal start included.
+
+The learners' copy (`scenario_demonstrations`) ships with the code as the planner's actions,
+`train/data/planner_demonstrations.json` (`python -m train.demonstrations` searches and writes
+it, in minutes): a run replays them in the simulator in seconds, and searches again (once,
+cached) if the simulator no longer replays them to the returns the planner found.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import argparse
 import functools
 import hashlib
+import json
 import os
+import sys
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import flax.struct
@@ -50,6 +56,7 @@ class Demonstrations:
         next_obs: (D, H, obs_dim) float32, the observation after the step.
         valid: (D, H) bool, the step belongs to the episode.
         returns: (D,) float32, each episode's return (the planner's value of its case).
+        intent: (D,) int32, AV 2's intent in each episode (`scenario.INTENTS` index).
     """
 
     obs: jax.Array
@@ -60,6 +67,7 @@ class Demonstrations:
     next_obs: jax.Array
     valid: jax.Array
     returns: jax.Array
+    intent: jax.Array
 
     @property
     def num_transitions(self) -> int:
@@ -94,26 +102,42 @@ def record(env: IntentMerge, states, actions) -> Demonstrations:
         done=rows["done"], next_obs=rows["next_obs"].astype(jnp.float32),
         valid=rows["valid"],
         returns=jnp.sum(jnp.where(rows["valid"], rows["reward"], 0.0), axis=1).astype(
-            jnp.float32))
+            jnp.float32),
+        intent=states.intent.astype(jnp.int32))
 
 
-def planner_demonstrations(sharing: bool, num_starts: int = 7,
-                           seed: int = DEMONSTRATION_SEED,
-                           cases: Sequence[int] = tuple(range(len(sc.CASES))),
-                           env: IntentMerge | None = None) -> Demonstrations:
-    """The planner's episodes of every case from the nominal start and `num_starts` jittered
-    ones (`planning.search_starts`): the "intent" level's policies with sharing, the "none"
-    level's without; the observations as the run sees them. D = (num_starts + 1) x
-    len(cases) episodes."""
+def demonstration_starts(num_starts: int, seed: int = DEMONSTRATION_SEED,
+                         env: IntentMerge | None = None):
+    """The demonstrations' start states, leaves (num_starts + 1, 10, ...): the nominal start
+    and `num_starts` jittered ones (`planning.jittered_starts`) of every case."""
     env = env or IntentMerge()
-    level = "intent" if sharing else "none"
     starts = planning.jittered_starts(num_starts, seed)
-    states = planning.start_states(env, starts, tuple(range(len(sc.CASES))))
-    result = planning.search_starts(level, states, chunk=max(num_starts, 1))
-    cases = list(cases)
-    chosen = jax.tree.map(lambda x: x[:, cases].reshape((-1,) + x.shape[2:]), states)
-    chosen = chosen.replace(sharing=jnp.full(chosen.sharing.shape, sharing))
-    return record(env, chosen, result.actions[:, cases].reshape(-1, result.actions.shape[-1]))
+    return planning.start_states(env, starts, tuple(range(len(sc.CASES))))
+
+
+def planner_actions(sharing: bool, num_starts: int, seed: int = DEMONSTRATION_SEED,
+                    env: IntentMerge | None = None) -> np.ndarray:
+    """(D, H) int32 the planner's actions (-1 after an episode's end) from the nominal start and
+    `num_starts` jittered ones of every case (`planning.search_starts`): the "intent" level's
+    policies with sharing, the "none" level's without. D = (num_starts + 1) x 10, the case
+    varying fastest."""
+    states = demonstration_starts(num_starts, seed, env)
+    result = planning.search_starts("intent" if sharing else "none", states,
+                                    chunk=max(num_starts, 1))
+    return np.asarray(result.actions).reshape(-1, result.actions.shape[-1]).astype(np.int32)
+
+
+def replay_demonstrations(actions: np.ndarray, sharing: bool, num_starts: int,
+                          seed: int = DEMONSTRATION_SEED,
+                          env: IntentMerge | None = None) -> Demonstrations:
+    """The episodes of `planner_actions`' actions, replayed in the JAX simulator from their
+    starts, with the observations the run sees (the intent vector with sharing, zeros
+    without)."""
+    env = env or IntentMerge()
+    states = demonstration_starts(num_starts, seed, env)
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), states)
+    flat = flat.replace(sharing=jnp.full(flat.sharing.shape, sharing))
+    return record(env, flat, jnp.asarray(actions, jnp.int32))
 
 
 # --------------------------------------------------------------------------------------------
@@ -149,10 +173,17 @@ def margin_loss(q_values: jax.Array, action: jax.Array, margin, valid: jax.Array
 
 
 # --------------------------------------------------------------------------------------------
-# The learners' copy: both scenarios' demonstrations, searched once and kept on disk.
+# The learners' copy: both scenarios' demonstrations, shipped with the code as the planner's
+# actions (replayed in seconds), else searched once and kept on disk.
 # --------------------------------------------------------------------------------------------
+SHIPPED = Path(__file__).parent / "data" / "planner_demonstrations.json"
 CACHE_ENV = "JAXMERGE_DEMONSTRATIONS_CACHE"
 DEFAULT_CACHE = Path.home() / ".cache" / "jaxmerge" / "demonstrations"
+SCENARIOS = ("no_sharing", "sharing")  # index int(sharing)
+# The shipped actions must replay to the returns the planner found: float32 sums of 20
+# rewards (measured here: equal); a larger difference means the simulator changed since the
+# search, and the demonstrations are searched again.
+REPLAY_TOLERANCE = 1e-4
 
 
 def _source_digest() -> str:
@@ -167,10 +198,45 @@ def _source_digest() -> str:
 
 
 def cache_path(num_starts: int, seed: int = DEMONSTRATION_SEED) -> Path:
-    """Where `scenario_demonstrations(num_starts, seed)` is kept (`$JAXMERGE_DEMONSTRATIONS_CACHE`
-    or ~/.cache/jaxmerge/demonstrations)."""
+    """Where searched demonstrations are kept (`$JAXMERGE_DEMONSTRATIONS_CACHE` or
+    ~/.cache/jaxmerge/demonstrations): their actions, a JSON file like `SHIPPED`."""
     root = Path(os.environ.get(CACHE_ENV) or DEFAULT_CACHE)
-    return root / f"starts{num_starts}-seed{seed}-{_source_digest()}.npz"
+    return root / f"starts{num_starts}-seed{seed}-{_source_digest()}.json"
+
+
+def search(num_starts: int, seed: int = DEMONSTRATION_SEED, progress=print) -> dict:
+    """Both scenarios' planner actions and their returns as a JSON-ready dict (the file
+    format of `SHIPPED` and the cache)."""
+    started = time.perf_counter()
+    out = {"num_starts": num_starts, "seed": seed, "source_digest": _source_digest(),
+           "searched": time.strftime("%Y-%m-%d %H:%M"), "scenarios": {}}
+    for sharing, name in enumerate(SCENARIOS):
+        actions = planner_actions(bool(sharing), num_starts, seed)
+        demos = replay_demonstrations(actions, bool(sharing), num_starts, seed)
+        out["scenarios"][name] = {"actions": actions.tolist(),
+                                  "returns": np.asarray(demos.returns).round(6).tolist()}
+        progress(f"planner demonstrations, {name}: mean return "
+                 f"{float(np.mean(demos.returns)):.3f}")
+    out["search_s"] = round(time.perf_counter() - started, 1)
+    return out
+
+
+def _from_file(data: dict, progress) -> Demonstrations | None:
+    """The file's demonstrations replayed (leaves (2, D, H, ...)), or None where they no
+    longer replay to their returns."""
+    pair = []
+    for sharing, name in enumerate(SCENARIOS):
+        scenario = data["scenarios"][name]
+        demos = replay_demonstrations(np.asarray(scenario["actions"]), bool(sharing),
+                                      data["num_starts"], data["seed"])
+        error = float(np.max(np.abs(np.asarray(demos.returns) - np.asarray(
+            scenario["returns"]))))
+        if error > REPLAY_TOLERANCE:
+            progress(f"planner demonstrations ({name}): the simulator changed since they were "
+                     f"searched (returns differ by up to {error:.2g}); searching again")
+            return None
+        pair.append(demos)
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *pair)
 
 
 @functools.lru_cache(maxsize=4)
@@ -178,23 +244,48 @@ def scenario_demonstrations(num_starts: int, seed: int = DEMONSTRATION_SEED,
                             progress=print) -> Demonstrations:
     """Both scenarios' planner demonstrations, leaves (2, D, H, ...): index 0 without sharing
     (the "none" level's policies, observations without the intent), 1 with (the "intent"
-    level's). Searched on first use (minutes on 2 cores: `progress` says so) and then read
-    from `cache_path` (and kept in memory for the process)."""
+    level's). From the shipped actions where they were searched with these settings
+    (`SHIPPED`, `python -m train.demonstrations`), else from the cache, else searched (minutes
+    on 2 cores; `progress` says so) and cached. Kept in memory for the process."""
+    for path in (SHIPPED, cache_path(num_starts, seed)):
+        if path.exists():
+            data = json.loads(path.read_text())
+            if (data["num_starts"], data["seed"]) == (num_starts, seed):
+                demos = _from_file(data, progress)
+                if demos is not None:
+                    return demos
     path = cache_path(num_starts, seed)
-    fields = [f.name for f in dataclasses.fields(Demonstrations)]
-    if path.exists():
-        with np.load(path) as data:
-            return Demonstrations(**{name: jnp.asarray(data[name]) for name in fields})
     progress(f"planner demonstrations: searching {num_starts + 1} starts x 10 cases in both "
              f"scenarios (once; kept in {path.parent})")
-    started = time.perf_counter()
-    pair = [planner_demonstrations(sharing, num_starts, seed) for sharing in (False, True)]
-    demos = jax.tree.map(lambda *xs: jnp.stack(xs), *pair)
+    data = search(num_starts, seed, progress)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_suffix(".partial.npz")
-    np.savez(partial, **{name: np.asarray(getattr(demos, name)) for name in fields})
+    partial = path.with_suffix(".partial")
+    partial.write_text(json.dumps(data))
     partial.replace(path)  # an interrupted search leaves no file that looks complete
-    progress(f"planner demonstrations: {time.perf_counter() - started:.0f} s; mean return "
-             f"without sharing {float(pair[0].returns.mean()):.3f}, with "
-             f"{float(pair[1].returns.mean()):.3f}")
-    return demos
+    progress(f"planner demonstrations: searched in {data['search_s']:.0f} s")
+    return _from_file(data, progress)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m train.demonstrations`: search the planner's demonstrations and write them
+    (the shipped file by default)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m train.demonstrations",
+        description="Search the planner's demonstrations (both scenarios) and write their "
+                    "actions and returns as JSON.")
+    parser.add_argument("--starts", type=int, default=8,
+                        help="jittered starts per case besides the nominal one")
+    parser.add_argument("--seed", type=int, default=DEMONSTRATION_SEED)
+    parser.add_argument("--out", type=Path, default=SHIPPED)
+    args = parser.parse_args(argv)
+    if args.starts < 0:
+        parser.error(f"--starts must be >= 0, got {args.starts}")
+    data = search(args.starts, args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(data, separators=(",", ":")) + "\n")
+    print(f"wrote {args.out} ({data['search_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

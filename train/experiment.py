@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxmerge.state import intents_mask
 from train.agents import AgentConfig, config_from_dict, hyper_of, make_trainer
 from train.batched import BatchedTrainer, stack_trees
 from train.checkpoint import save_checkpoint
@@ -69,8 +70,10 @@ class ExperimentConfig:
             dict the variant's keys added (e.g. {"group": "omega=0.5", "mode": "learn",
             "omega": 0.5}); an env with `run_params(run)` makes each run's env params from it
             (default: `env.default_params` with the run's sharing). A variant's "group" names
-            it in the progress lines and the learning curves. The default, one empty variant,
-            gives the runs (sharing, seed).
+            it in the progress lines and the learning curves; a variant's "intents" (a list
+            of intent names) restricts its runs' training draw to those intents
+            (`default_run_params`). The default, one empty variant, gives the runs (sharing,
+            seed).
         later_s_per_s: the time a caller will spend after this experiment, per second of this
             one's training (e.g. its later phases' share of the work); the progress lines add
             it to their estimate of the time left.
@@ -106,6 +109,16 @@ class ExperimentConfig:
         return [{"run": i, "seed": seed, "sharing": sharing, **variant}
                 for i, (sharing, variant, seed) in enumerate(
                     (sh, v, s) for sh in self.sharing for v in self.variants for s in self.seeds)]
+
+
+def default_run_params(env, run: dict[str, Any]):
+    """A run's env params where the env has no `run_params`: its default params with the
+    run's sharing, and the run's "intents" (a variant's list of intent names: a receiver
+    trained on those intents' cases alone) where it names some."""
+    params = env.default_params.replace(sharing=jnp.asarray(run["sharing"]))
+    if "intents" in run:
+        params = params.replace(intents=jnp.asarray(intents_mask(run["intents"])))
+    return params
 
 
 def learner_config(config_json: dict[str, Any]) -> AgentConfig:
@@ -339,8 +352,8 @@ def run_experiment(exp: ExperimentConfig, env=None,
     keys = jnp.stack([jax.random.key(run["seed"]) for run in runs])
     run_params = getattr(env, "run_params", None)
     env_params = stack_trees([
-        run_params(run) if run_params is not None
-        else env.default_params.replace(sharing=jnp.asarray(run["sharing"])) for run in runs])
+        run_params(run) if run_params is not None else default_run_params(env, run)
+        for run in runs])
     groups = progress_groups(runs, exp.sharing)
     episode_metrics = getattr(trainer, "episode_metrics", {})
     timing: dict[str, float] = {}

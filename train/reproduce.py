@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import sys
 import time
@@ -34,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxmerge import scenario as sc
 from train import stats
 from train.dqn import add_common_arguments, check_writable, config_from_args, setup_compile_cache
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
@@ -59,6 +61,7 @@ PAPER_TABLE1: dict[str, tuple[float, float, float, float, float, float]] = {
 INTENT_TEX = {"IDLE": "IDLE", "LANE_LEFT": "LANE_LEFT", "FASTER": "FASTER", "SLOWER": "SLOWER"}
 
 
+YARDSTICK = Path("train/results/yardstick/yardstick.json")
 DEFAULT_SEEDS = "20"  # seeds per scenario
 DEFAULT_REFERENCE_SEEDS = 5  # highway-env cross-checks the paper's number of seeds per scenario
 
@@ -74,6 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_arguments(parser, seeds_default=DEFAULT_SEEDS,
                          reference_seeds=DEFAULT_REFERENCE_SEEDS)
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
+    parser.add_argument("--no-specialists", action="store_true",
+                        help="skip the specialists: per intent, the same learner trained with "
+                             "sharing on that intent's cases alone (seeds x 4 more runs)")
+    parser.add_argument("--yardstick", type=Path, default=YARDSTICK,
+                        help="the planner's values per case (`python -m train.yardstick`'s "
+                             "yardstick.json), beside the learned returns")
     parser.add_argument("--from-run", type=Path, default=None,
                         help="no training: build the tables from a finished experiment folder "
                              "(its eval.json, config.json and run.json), e.g. a "
@@ -466,6 +475,137 @@ def beyond_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def specialists_experiment(exp: ExperimentConfig) -> ExperimentConfig:
+    """The specialists of an experiment: its learner and seeds, with sharing, one variant per
+    intent whose runs train on that intent's cases alone (`EnvParams.intents`); evaluated in
+    the JAX env only (their highway-env check is the main runs')."""
+    return dataclasses.replace(
+        exp, sharing=(True,), out=exp.out.parent / "specialists",
+        variants=tuple({"group": intent, "intents": [intent]} for intent in sc.INTENTS),
+        evaluation=dataclasses.replace(exp.evaluation, reference=False))
+
+
+def specialist_figures(evaluation: dict[str, Any], n_resamples: int = stats.N_RESAMPLES,
+                       seed: int = stats.SEED) -> list[dict[str, Any]]:
+    """Per case, the nominal reward of the specialists of its intent (the runs whose
+    "intents" is [that intent]): mean, standard error and 95 % bootstrap CI over seeds, and
+    the share of seeds that crash."""
+    returns = np.asarray(evaluation["nominal"]["return"], np.float64)
+    crashed = np.asarray(evaluation["nominal"]["crashed"], bool)
+    out = []
+    for c, (intent, _) in enumerate(sc.CASES):
+        mine = np.array([run.get("intents") == [intent] for run in evaluation["runs"]])
+        if not mine.any():
+            raise ValueError(f"no specialist of {intent} in the specialists' eval.json")
+        values = returns[mine, c]
+        mean, se = mean_se(values)
+        ci = stats.mean_ci(values, n_resamples=n_resamples, seed=seed)
+        out.append({"specialist_reward_mean": float(mean), "specialist_reward_se": float(se),
+                    "specialist_reward_ci_low": ci.low, "specialist_reward_ci_high": ci.high,
+                    "specialist_crash_pct": 100 * float(crashed[mine, c].mean()),
+                    "specialist_seeds": int(mine.sum())})
+    return out
+
+
+def planner_values(path: Path) -> list[dict[str, float]] | None:
+    """Per case, the planner's nominal values (`train.yardstick`): V_case (the case known),
+    V_intent (the intent only: sharing), V_none (nothing: no sharing); None without the
+    file."""
+    if not path.exists():
+        return None
+    rows = json.loads(path.read_text())["summary"]["rows"]
+    if [r["label"] for r in rows] != list(CASE_LABELS):
+        raise ValueError(f"{path}: its cases are not the 10 of the scenario")
+    return [{f"v_{level}": float(r[level]["nominal"]) for level in ("case", "intent", "none")}
+            for r in rows]
+
+
+def yardstick_table(rows: list[dict[str, Any]], aggregate: dict[str, Any]) -> str:
+    """Per case, the learned nominal returns beside what the intent is worth to a receiver
+    that plans (V_intent with sharing, V_none without) and beside the specialists; the value
+    of sharing twice: the planner's (V_intent - V_none) and the trained receiver's."""
+    has_planner = "v_intent" in rows[0]
+    has_specialists = "specialist_reward_mean" in rows[0]
+    if not (has_planner or has_specialists):
+        return ""
+    head = ["Case"]
+    if has_planner:
+        head += ["V_case (planner, case known)", "V_intent (planner, intent told)"]
+    if has_specialists:
+        head += ["specialists (trained on the intent's cases) [95% CI]"]
+    head += ["with sharing (trained) [95% CI]"]
+    if has_planner:
+        head += ["V_none (planner, nothing told)"]
+    head += ["without sharing (trained) [95% CI]"]
+    if has_planner:
+        head += ["value of sharing: planner"]
+    head += ["value of sharing: trained [95% CI]"]
+    lines = ["### What the intent is worth: the planner, the specialists, the trained receiver",
+             "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def trained(r, name):
+        return (f"{r[f'{name}_reward_mean']:.3f} "
+                f"{_ci(r[f'{name}_reward_ci_low'], r[f'{name}_reward_ci_high'])}")
+
+    labelled = list(zip(CASE_LABELS, rows, strict=True)) + [("**mean over cases**", aggregate)]
+    for label, r in labelled:
+        cells = [label]
+        if has_planner:
+            cells += [f"{r['v_case']:.3f}", f"{r['v_intent']:.3f}"]
+        if has_specialists:
+            cells += [trained(r, "specialist")]
+        cells += [trained(r, "sharing")]
+        if has_planner:
+            cells += [f"{r['v_none']:.3f}"]
+        cells += [trained(r, "no_sharing")]
+        if has_planner:
+            cells += [f"{r['v_intent'] - r['v_none']:+.3f}"]
+        cells += [f"{r['effect_reward_diff']:+.3f} "
+                  f"{_ci(r['effect_reward_diff_ci_low'], r['effect_reward_diff_ci_high'])}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Nominal start. V_*: the planner's closed-loop returns (`jaxmerge.planning`, "
+                  "`python -m train.yardstick`; lower bounds on the optimum: achievable "
+                  "policies, replayed in highway-env), no learner involved. Specialists: the "
+                  "same learner and seeds, with sharing, each trained on one intent's cases "
+                  "alone (what a receiver that knows the intent can learn); a with-sharing "
+                  "receiver trained on every case should match them. Mean over cases: each "
+                  "seed's mean over the 10 cases, then over seeds."]
+    return "\n".join(lines)
+
+
+def add_yardsticks(rows: list[dict[str, Any]], aggregate: dict[str, Any],
+                   planner: list[dict[str, float]] | None,
+                   specialists: list[dict[str, Any]] | None,
+                   specialist_seed_means: np.ndarray | None) -> None:
+    """Adds the planner's values and the specialists' figures to the rows (in place) and
+    their means over cases (the specialists': each seed's mean, with its CI) to `aggregate`."""
+    for extra in (planner, specialists):
+        for row, more in zip(rows, extra or (), strict=False):
+            row.update(more)
+    if planner is not None:
+        for key in ("v_case", "v_intent", "v_none"):
+            aggregate[key] = float(np.mean([r[key] for r in planner]))
+    if specialist_seed_means is not None:
+        mean, se = mean_se(specialist_seed_means)
+        ci = stats.mean_ci(specialist_seed_means)
+        aggregate.update({"specialist_reward_mean": float(mean),
+                          "specialist_reward_se": float(se),
+                          "specialist_reward_ci_low": ci.low,
+                          "specialist_reward_ci_high": ci.high})
+
+
+def specialist_seed_means(evaluation: dict[str, Any]) -> np.ndarray:
+    """(seeds,) each seed's mean over the 10 cases of its intent's specialist's return."""
+    returns = np.asarray(evaluation["nominal"]["return"], np.float64)
+    seeds = sorted({int(run["seed"]) for run in evaluation["runs"]})
+    out = np.zeros((len(seeds), len(sc.CASES)))
+    for r, run in enumerate(evaluation["runs"]):
+        for c, (intent, _) in enumerate(sc.CASES):
+            if run.get("intents") == [intent]:
+                out[seeds.index(int(run["seed"])), c] = returns[r, c]
+    return out.mean(axis=1)
+
+
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["case", *rows[0].keys()])
@@ -486,18 +626,26 @@ def _json_ready(value: Any) -> Any:
 
 
 def write_results(out: Path, evaluation: dict[str, Any], title: str, seeds: int,
-                  timing: dict[str, Any], status: str) -> str:
-    """Table 1, the sharing effect, the checks and the timings from `evaluation` (an
-    `eval.json`): writes table1.md, table1.csv, table1.png and summary.json to `out` and
-    returns table1.md's text. `timing` gains "statistics_s" (the CIs' time)."""
+                  timing: dict[str, Any], status: str,
+                  specialists: dict[str, Any] | None = None,
+                  planner: list[dict[str, float]] | None = None) -> str:
+    """Table 1, the sharing effect, the yardsticks, the checks and the timings from
+    `evaluation` (an `eval.json`), `specialists` (the specialists' eval.json, or None) and
+    `planner` (`planner_values`, or None): writes table1.md, table1.csv, table1.png and
+    summary.json to `out` and returns table1.md's text. `timing` gains "statistics_s" (the
+    CIs' time)."""
     start = time.perf_counter()
     rows = table_rows(evaluation)
     aggregate = aggregate_row(evaluation)
     verdict = checks(rows, aggregate)
+    add_yardsticks(rows, aggregate, planner,
+                   None if specialists is None else specialist_figures(specialists),
+                   None if specialists is None else specialist_seed_means(specialists))
     timing["statistics_s"] = time.perf_counter() - start
     wall = timing.get("reproduce_wall_s", timing.get("wall_s", float("nan")))
     text = [markdown_table(rows, seeds, title), "", effect_table(rows, aggregate), "",
-            beyond_table(rows), "", claims_markdown(verdict), "",
+            yardstick_table(rows, aggregate), "", beyond_table(rows), "",
+            claims_markdown(verdict), "",
             "### Timing (this machine, this run)", "",
             f"- wall-clock after imports: {wall:.1f} s",
             f"- compilation of the training loop: {timing.get('compile_s', float('nan')):.1f} s;"
@@ -539,6 +687,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.from_run is not None:
         timing, status = dict(run["timing"]), f"{run['status']} (tables from {args.from_run})"
         seeds = len({r["seed"] for r in evaluation["runs"]})
+        specialists_file = args.from_run.parent / "specialists" / "eval.json"
+        specialists = (None if args.no_specialists or not specialists_file.exists()
+                       else json.loads(specialists_file.read_text()))
     else:
         setup_compile_cache(args, log=lambda line: print(line, flush=True))
         exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
@@ -552,11 +703,27 @@ def main(argv: list[str] | None = None) -> int:
             return 130
         evaluation, timing, status = result.evaluation, dict(result.timing), result.status
         seeds = len(args.seeds)
+        specialists = None
+        if not args.no_specialists:
+            print("the specialists: per intent, trained with sharing on its cases alone",
+                  flush=True)
+            more = run_experiment(specialists_experiment(exp),
+                                  log=lambda line: print(line, flush=True))
+            if more.evaluation is None:
+                print("specialists interrupted: Table 1 without them", file=sys.stderr)
+            else:
+                specialists = more.evaluation
+                timing["specialists_s"] = more.timing.get("wall_s")
         timing["reproduce_wall_s"] = time.perf_counter() - wall_start
     title = (f"Table 1, reproduced: {config.algorithm.upper()} ({config.preset} preset), "
              f"{seeds} seeds per scenario, {config.n_envs} env(s) per run, "
              f"{config.total_steps:,} env steps per run")
-    text = write_results(out, evaluation, title, seeds, timing, status)
+    try:
+        planner = planner_values(args.yardstick)
+    except (ValueError, KeyError, OSError) as error:
+        print(f"error: --yardstick {args.yardstick}: {error}", file=sys.stderr)
+        return 2
+    text = write_results(out, evaluation, title, seeds, timing, status, specialists, planner)
     print(text)
     print(f"wrote {out / 'table1.md'}, table1.csv, table1.png, summary.json")
     return 0

@@ -271,16 +271,19 @@ class Trainer(TrainerBase):
 
     def _run_demonstrations(self, params, env_params, hyper: Hyper):
         """The run's demonstrations as rows {"obs" (R, obs_dim), "action", "target", "valid"
-        (R,)}, R = D x H: its scenario's (with or without sharing), their Q(lambda) targets
-        under the current `params`."""
-        sharing = (env_params.sharing if hasattr(env_params, "sharing")
-                   else env_params.env.sharing)  # IntentMerge's params, or a wrapper's
-        demos = jax.tree.map(lambda pair: jnp.where(sharing, pair[1], pair[0]),
+        (R,)}, R = D x H: its scenario's (with or without sharing) and, where its env params
+        restrict the intents (`EnvParams.intents`), those intents' episodes only; their
+        Q(lambda) targets under the current `params`."""
+        base = env_params if hasattr(env_params, "sharing") else env_params.env  # a wrapper's
+        demos = jax.tree.map(lambda pair: jnp.where(base.sharing, pair[1], pair[0]),
                              self.demonstrations)
+        valid = demos.valid
+        if hasattr(base, "intents"):  # an IntentMerge's params (stand-in envs have none)
+            valid = valid & base.intents[demos.intent][:, None]
         targets = demonstration_targets(self.apply, params, demos, hyper.gamma, hyper.lam)
-        rows = demos.valid.size
+        rows = valid.size
         return {"obs": demos.obs.reshape(rows, -1), "action": demos.action.reshape(rows),
-                "target": targets.reshape(rows), "valid": demos.valid.reshape(rows)}
+                "target": targets.reshape(rows), "valid": valid.reshape(rows)}
 
     def _loss(self, params, batch, demos, demo_key, hyper: Hyper):
         """The rollouts' TD loss; with demonstrations, plus `demo_weight` x (their TD loss +
