@@ -740,21 +740,24 @@ def search_starts(level: str, states: EnvState, guide=None, chunk: int = 32,
     as the yardstick and the demonstrations search them.
 
     The first start: the level's search (`LEVEL_CONFIGS`), guided by `guide` ((C, H), e.g. the
-    best open-loop plan) if given, then each of `REFINE_CONFIGS[level]` guided by the policy so
-    far. The other starts, `chunk` per call (the last padded with repeats, so that every call
-    has one shape), guided by the first start's policy (and `guide`): each start's values are
-    at least what those policies score there. `progress(message)` hears of each call.
+    best open-loop plan, or (G, C, H): several policies, e.g. trained receivers' nominal
+    episodes) if given, then each of `REFINE_CONFIGS[level]` guided by the policy so far. The
+    other starts, `chunk` per call (the last padded with repeats, so that every call has one
+    shape), guided by the first start's policy (and `guide`): each start's values are at least
+    what those policies score there. `progress(message)` hears of each call.
     """
     say = progress or (lambda message: None)
     planner = Planner(config=LEVEL_CONFIGS[level])
     first_states = jax.tree.map(lambda x: x[:1], states)
-    guides = None if guide is None else np.asarray(guide)[None]
-    results = [planner.search(level, first_states, guides=guides)]
+    given = (np.zeros((0,) + states.step_count.shape[1:] + (planner.config.horizon,), np.int32)
+             if guide is None else np.asarray(guide, np.int32))
+    given = given.reshape((-1,) + given.shape[-2:])  # (G, C, H)
+    results = [planner.search(level, first_states, guides=given if len(given) else None)]
     for config in REFINE_CONFIGS[level]:
         results[0] = Planner(config=config).search(level, first_states,
                                                    guides=results[0].actions[0][None])
     say(f"  {level}: first start searched, value {results[0].value[0]:.3f}")
-    guides = np.stack([results[0].actions[0]] + ([] if guide is None else [guide]))
+    guides = np.concatenate([results[0].actions[0][None], given])
     num_starts = states.step_count.shape[0]
     for first in range(1, num_starts, chunk):
         index = np.minimum(np.arange(first, first + chunk), num_starts - 1)

@@ -139,3 +139,22 @@ def test_bad_input(planner, nominal_states):
         planning.SearchConfig(width=4, reserve=5)
     with pytest.raises(ValueError, match="case index"):
         planning.Planner(cases=(3, 10))
+
+
+def test_trained_runs_guide_their_level(tmp_path):
+    # `train.yardstick --guide-runs`: the with-sharing runs guide the intent level, the others
+    # the none level, all of them the case level; duplicates once, the best first.
+    import json
+
+    from train.yardstick import run_guides
+
+    actions = np.zeros((3, len(sc.CASES), sc.MAX_EPISODE_STEPS), np.int32)
+    actions[1] += 3  # run 1: another policy, without sharing
+    path = tmp_path / "eval.json"
+    path.write_text(json.dumps({
+        "runs": [{"sharing": True}, {"sharing": False}, {"sharing": True}],
+        "nominal": {"actions": actions.tolist(),
+                    "return": [[1.0] * 10, [2.0] * 10, [1.0] * 10]}}))
+    assert run_guides([path], "intent").shape == (1, len(sc.CASES), sc.MAX_EPISODE_STEPS)
+    np.testing.assert_array_equal(run_guides([path], "none")[0], actions[1])
+    np.testing.assert_array_equal(run_guides([path], "case")[:, 0, 0], [3, 0])

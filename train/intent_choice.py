@@ -39,12 +39,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from train import agents
 from train.agents.intent_choice import evaluate as ev
 from train.agents.intent_choice import report, summary
 from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.intent_choice.env import IntentChoice
 from train.agents.intent_choice.train import Trainer
-from train.agents.pqn.config import pqn
 from train.dqn import (
     SHARING_CHOICES,
     _non_negative,
@@ -59,6 +59,8 @@ from train.experiment import ExperimentConfig, _write_json, env_source_hash, run
 
 __all__ = ["build_parser", "main", "parse_cases", "parse_omegas"]
 
+RECEIVER_PRESETS = ("pqn", "pqn-planner")
+DEFAULT_RECEIVER = "pqn"
 # Iterations of the fixed-case receivers (baseline b): one case is learnt in fewer iterations
 # than ten (measured: docs/intent_choice.md, "Budget and adaptation, measured").
 FIXED_ITERATIONS = 96
@@ -113,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="output folder (default: runs/intent_choice-<time>)")
     parser.add_argument("--n-envs", type=_positive, default=64,
                         help="envs per run (the receivers' PQN preset at this size)")
+    parser.add_argument("--receiver", choices=RECEIVER_PRESETS, default=DEFAULT_RECEIVER,
+                        help="the receivers' preset: PQN, or PQN learning also from the "
+                             "planner's demonstrations (of every case, in every run)")
     parser.add_argument("--iterations", type=_positive, default=None,
                         help="iterations of the joint phase (default: the PQN preset's)")
     parser.add_argument("--cases", type=parse_cases, default=None,
@@ -169,7 +174,7 @@ def rebuild_report(out: Path, log=print) -> int:
 
 def phases(args: argparse.Namespace) -> list[dict]:
     """The training phases: {"name", "config", "variants"}."""
-    config = IntentChoiceConfig(receiver=pqn(args.n_envs))
+    config = IntentChoiceConfig(receiver=agents.preset(args.receiver, args.n_envs))
     bandit_numbers = {"sender_epsilon_final": args.sender_epsilon_final,
                       "sender_exploration_fraction": args.sender_exploration_fraction,
                       "forgetting": args.forgetting}

@@ -4,6 +4,7 @@
     python -m train.yardstick --starts 20 --out DIR    # fewer starts
     python -m train.yardstick --reference-starts 0     # skip highway-env's replay
     python -m train.yardstick --report                 # tables and figure from the JSON
+    python -m train.yardstick --guide-runs train/results/main-job/eval.json   # trained guides
 
 For each of the 10 intent cases, from the nominal start and from `--starts` jittered ones, the
 best return `jaxmerge.planning` finds for a receiver that knows the case (V_case), the intent
@@ -43,6 +44,7 @@ from train.dqn import check_writable
 from train.evaluation import CASE_LABELS, EvalConfig
 
 DEFAULT_OUT = Path("train/results/yardstick")
+MAX_RUN_GUIDES = 8  # trained policies guiding a level's first search (`--guide-runs`)
 LEVEL_NAMES = {"case": "V_case", "intent": "V_intent", "none": "V_none"}
 
 
@@ -57,12 +59,37 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--reference-starts", type=int, default=3,
                         help="starts (the nominal first) whose policies are replayed in "
                         "highway-env, every case and level (~0.3 s per episode)")
+    parser.add_argument("--guide-runs", type=Path, nargs="*", default=[], metavar="EVAL_JSON",
+                        help="trained runs' eval.json files: their nominal episodes guide the "
+                        "first start's search (with-sharing runs the intent level's, "
+                        f"without-sharing runs the none level's, all the case level's; the "
+                        f"best {MAX_RUN_GUIDES} distinct policies of each), so that the values "
+                        "found are at least what those receivers score")
     parser.add_argument("--chunk", type=int, default=32, help="starts searched per call "
                         "(memory: ~40 MB per start at the default widths)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
     parser.add_argument("--report", action="store_true", help="rebuild yardstick.md and "
                         "yardstick.png from --out's yardstick.json, searching nothing")
     return parser
+
+
+def run_guides(paths, level: str, limit: int = MAX_RUN_GUIDES) -> np.ndarray | None:
+    """(G, C, H) the nominal episodes' actions of the trained runs in the eval.json files
+    `paths` that have the level's information (with sharing for "intent", without for
+    "none", any for "case"): the `limit` distinct policies with the best mean nominal return,
+    or None."""
+    policies = {}
+    for path in paths:
+        evaluation = json.loads(Path(path).read_text())
+        actions = np.asarray(evaluation["nominal"]["actions"], np.int32)
+        returns = np.asarray(evaluation["nominal"]["return"], np.float64).mean(axis=1)
+        for r, run in enumerate(evaluation["runs"]):
+            if level == "case" or bool(run["sharing"]) == (level == "intent"):
+                policies.setdefault(actions[r].tobytes(), (returns[r], actions[r]))
+    if not policies:
+        return None
+    best = sorted(policies.values(), key=lambda item: -item[0])[:limit]
+    return np.stack([policy for _, policy in best])
 
 
 def check_replays(level_results: dict[str, dict], states, starts, reference_starts: int,
@@ -230,6 +257,11 @@ def main(argv: list[str] | None = None) -> int:
               f"({time.perf_counter() - floor_start:.0f} s)", flush=True)
         for level in planning.LEVELS:
             guide, floors[level] = planning.open_loop_guide(level, scores, plans)
+            trained = run_guides(args.guide_runs, level)
+            if trained is not None:
+                guide = np.concatenate([guide[None], trained])
+                print(f"  {level}: guided by the best open-loop policy and {len(trained)} "
+                      f"trained ones", flush=True)
             level_start = time.perf_counter()
             result = planning.search_starts(level, states, guide, args.chunk,
                                             progress=lambda m: print(m, flush=True))
@@ -252,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     document = {
         "starts": {"nominal": True, "jittered": args.starts, "seed": args.seed},
+        "guide_runs": [str(path) for path in args.guide_runs],
         "cases": list(CASE_LABELS), "weights": planning.case_weights().tolist(),
         "levels": {level: {
             "config": {k: v for k, v in vars(planning.LEVEL_CONFIGS[level]).items()},
