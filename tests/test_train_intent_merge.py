@@ -48,7 +48,8 @@ def test_cli_writes_every_file(cli_run):
                  "learning_curves.png", "run.json"):
         assert (out / name).stat().st_size > 0, name
     config = json.loads((out / "config.json").read_text())
-    assert config["learner"]["preset"] == "pqn" and config["learner"]["n_envs"] == N_ENVS
+    assert config["learner"]["preset"] == "pqn-planner"  # the default learner
+    assert config["learner"]["n_envs"] == N_ENVS and config["learner"]["demo_starts"] > 0
     assert config["algorithm"] == "pqn"
     assert [r["sharing"] for r in config["runs"]] == [True, False]
     assert json.loads((out / "run.json").read_text())["status"] == "complete"

@@ -79,15 +79,17 @@ def _count_or_all(text: str) -> int | None:
 def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
                          reference_seeds: int | None = None) -> None:
     """The arguments `train.dqn` and `train.reproduce` share."""
-    parser.add_argument("--preset", choices=agents.PRESETS, default="pqn",
-                        help="the learner: 'pqn' (PQN: Q(lambda) over short rollouts of many "
-                             "envs, no target network, a replay of the last few rollouts; the "
-                             "default), 'fast' (the "
-                             "SB3-shaped DQN with parallel envs, 3.3x fewer updates than the "
-                             "paper) or 'paper' (the paper's SB3 DQN exactly, one env); see "
-                             "docs/learners.md")
+    parser.add_argument("--preset", choices=agents.PRESETS, default=agents.DEFAULT_PRESET,
+                        help="the learner: 'pqn-planner' (PQN learning also from the planner's "
+                             "demonstrations, which use the simulator as a model; the "
+                             "default), 'pqn' (PQN alone: Q(lambda) over short rollouts of "
+                             "many envs, no target network, a replay of the last few "
+                             "rollouts), 'fast' (the SB3-shaped DQN with parallel envs, 3.3x "
+                             "fewer updates than the paper) or 'paper' (the paper's SB3 DQN "
+                             "exactly, one env); see docs/learners.md")
     parser.add_argument("--n-envs", type=_positive, default=None,
-                        help="parallel envs per run (default: the preset's: pqn "
+                        help="parallel envs per run (default: the preset's: pqn and "
+                             "pqn-planner "
                              f"{pqn_presets.PQN_N_ENVS}, fast {dqn_presets.FAST_N_ENVS}, "
                              "paper 1)")
     parser.add_argument("--seeds", type=parse_seeds, default=parse_seeds(seeds_default),

@@ -60,7 +60,7 @@ from train.experiment import ExperimentConfig, _write_json, env_source_hash, run
 __all__ = ["build_parser", "main", "parse_cases", "parse_omegas"]
 
 RECEIVER_PRESETS = ("pqn", "pqn-planner")
-DEFAULT_RECEIVER = "pqn"
+DEFAULT_RECEIVER = "pqn-planner"
 # Iterations of the fixed-case receivers (baseline b): one case is learnt in fewer iterations
 # than ten (measured: docs/intent_choice.md, "Budget and adaptation, measured").
 FIXED_ITERATIONS = 96

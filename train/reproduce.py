@@ -1,10 +1,11 @@
 """`python -m train.reproduce`: the paper's Table 1, both scenarios x 20 seeds, ours beside theirs.
 
-    python -m train.reproduce                       # PQN, 20 seeds -> train/results/
+    python -m train.reproduce                       # pqn-planner, 20 seeds -> train/results/
     python -m train.reproduce --seeds 50            # more seeds, the same program
     python -m train.reproduce --preset fast --seeds 5 --out train/results/fast
     python -m train.reproduce --preset paper --seeds 5   # the paper's SB3 DQN (slow)
     python -m train.reproduce --out DIR --no-reference
+    python -m train.reproduce --specialists         # and per intent, receivers trained on it alone
 
 Trains every run (seeds x the two scenarios) together (`train.experiment`), evaluates them
 (`train.evaluation`: the nominal start as in the paper, jittered starts, and highway-env), then
@@ -20,6 +21,11 @@ writes to `--out`:
     table1.png   ours (95 % CI error bars) and the paper's (+- its standard error) rewards
     summary.json the checks, timings, rows and the all-cases row
     training/    the experiment's own files (config.json, metrics.csv, eval.json, ...)
+    specialists/ with --specialists, the specialists' experiment (the same files)
+
+Beside the learned returns, per case, the planner's values (`--yardstick`, the committed
+`train/results/yardstick/yardstick.json` by default: V_intent and V_none, what the intent is
+worth to a receiver that plans) and, with --specialists, the specialists' returns.
 """
 
 from __future__ import annotations
@@ -69,17 +75,19 @@ DEFAULT_REFERENCE_SEEDS = 5  # highway-env cross-checks the paper's number of se
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m train.reproduce",
-        description="Reproduce the paper's Table 1: train both scenarios x 20 seeds (PQN by "
-                    "default) in one program, evaluate on the 10 intent cases, write "
+        description="Reproduce the paper's Table 1: train both scenarios x 20 seeds (PQN "
+                    "with the planner's demonstrations by default) in one program, evaluate "
+                    "on the 10 intent cases, write "
                     "table1.md / .csv / .png and summary.json (confidence intervals over "
                     "seeds, the sharing effect per case) beside the paper's numbers.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_common_arguments(parser, seeds_default=DEFAULT_SEEDS,
                          reference_seeds=DEFAULT_REFERENCE_SEEDS)
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
-    parser.add_argument("--no-specialists", action="store_true",
-                        help="skip the specialists: per intent, the same learner trained with "
-                             "sharing on that intent's cases alone (seeds x 4 more runs)")
+    parser.add_argument("--specialists", action="store_true",
+                        help="also train the specialists: per intent, the same learner and "
+                             "seeds trained with sharing on that intent's cases alone (4 more "
+                             "runs per seed: about 3x the time), beside Table 1")
     parser.add_argument("--yardstick", type=Path, default=YARDSTICK,
                         help="the planner's values per case (`python -m train.yardstick`'s "
                              "yardstick.json), beside the learned returns")
@@ -688,8 +696,8 @@ def main(argv: list[str] | None = None) -> int:
         timing, status = dict(run["timing"]), f"{run['status']} (tables from {args.from_run})"
         seeds = len({r["seed"] for r in evaluation["runs"]})
         specialists_file = args.from_run.parent / "specialists" / "eval.json"
-        specialists = (None if args.no_specialists or not specialists_file.exists()
-                       else json.loads(specialists_file.read_text()))
+        specialists = (json.loads(specialists_file.read_text())
+                       if specialists_file.exists() else None)
     else:
         setup_compile_cache(args, log=lambda line: print(line, flush=True))
         exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
@@ -704,7 +712,7 @@ def main(argv: list[str] | None = None) -> int:
         evaluation, timing, status = result.evaluation, dict(result.timing), result.status
         seeds = len(args.seeds)
         specialists = None
-        if not args.no_specialists:
+        if args.specialists:
             print("the specialists: per intent, trained with sharing on its cases alone",
                   flush=True)
             more = run_experiment(specialists_experiment(exp),

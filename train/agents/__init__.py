@@ -5,10 +5,10 @@ functions that pick one by its config, so that what both use (`train.experiment`
 A config (`DQNConfig`, `PQNConfig`) names its learner (`config.algorithm`); the presets:
 
 - `pqn`: PQN, Q(lambda) over short rollouts of many envs, no target network; here with a
-  replay of the last few rollouts (the default of `python -m train.dqn` and
-  `python -m train.reproduce`);
+  replay of the last few rollouts;
 - `pqn-planner`: the `pqn` preset learning also from the planner's demonstrations
-  (`jaxmerge.planning`'s best policies with the run's information; DQfD's losses);
+  (`jaxmerge.planning`'s best policies with the run's information; DQfD's losses; the
+  default of `python -m train.dqn` and `python -m train.reproduce`);
 - `fast`: the SB3-shaped DQN with parallel envs and 3.3x fewer updates than the paper;
 - `paper`: the paper's SB3 DQN, exactly (one env, 40,000 steps).
 
@@ -29,6 +29,7 @@ from train.agents.pqn import config as pqn_config
 from train.agents.pqn.config import PQNConfig
 
 PRESETS = ("pqn", "pqn-planner", "fast", "paper")
+DEFAULT_PRESET = "pqn-planner"  # of `python -m train.dqn` and `python -m train.reproduce`
 ALGORITHMS = {"pqn": PQNConfig, "dqn": DQNConfig, "intent_choice": IntentChoiceConfig}
 AgentConfig = DQNConfig | PQNConfig | IntentChoiceConfig
 
