@@ -158,3 +158,23 @@ def test_trained_runs_guide_their_level(tmp_path):
     assert run_guides([path], "intent").shape == (1, len(sc.CASES), sc.MAX_EPISODE_STEPS)
     np.testing.assert_array_equal(run_guides([path], "none")[0], actions[1])
     np.testing.assert_array_equal(run_guides([path], "case")[:, 0, 0], [3, 0])
+
+
+def test_kept_levels_come_from_a_yardstick_of_the_same_starts(tmp_path):
+    # `train.yardstick --levels none` keeps the other levels' results from its earlier file,
+    # and refuses a file searched from other starts.
+    import argparse
+    import json
+
+    from train.yardstick import RESULT_KEYS, previous_levels
+
+    stored = {k: [[1.0, 2.0]] for k in RESULT_KEYS}
+    path = tmp_path / "yardstick.json"
+    path.write_text(json.dumps({"starts": {"jittered": 3, "seed": 5}, "levels": {
+        "case": {**stored, "checks": {"jax_max_abs_diff": 0.0}, "search_s": 1.5}}}))
+    kept = previous_levels(path, argparse.Namespace(starts=3, seed=5), ["case"])
+    result, checks, seconds = kept["case"]
+    np.testing.assert_array_equal(result["returns"], [[1.0, 2.0]])
+    assert checks == {"jax_max_abs_diff": 0.0} and seconds == 1.5
+    with pytest.raises(ValueError, match="other starts"):
+        previous_levels(path, argparse.Namespace(starts=100, seed=5), ["case"])

@@ -5,6 +5,7 @@
     python -m train.yardstick --reference-starts 0     # skip highway-env's replay
     python -m train.yardstick --report                 # tables and figure from the JSON
     python -m train.yardstick --guide-runs train/results/main-job/eval.json   # trained guides
+    python -m train.yardstick --levels none           # search one level, keep the others
 
 For each of the 10 intent cases, from the nominal start and from `--starts` jittered ones, the
 best return `jaxmerge.planning` finds for a receiver that knows the case (V_case), the intent
@@ -65,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f"without-sharing runs the none level's, all the case level's; the "
                         f"best {MAX_RUN_GUIDES} distinct policies of each), so that the values "
                         "found are at least what those receivers score")
+    parser.add_argument("--levels", nargs="+", choices=planning.LEVELS, default=None,
+                        help="search only these levels and keep the others' results from "
+                        "--out's yardstick.json (same starts; default: search every level)")
     parser.add_argument("--chunk", type=int, default=32, help="starts searched per call "
                         "(memory: ~40 MB per start at the default widths)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
@@ -90,6 +94,25 @@ def run_guides(paths, level: str, limit: int = MAX_RUN_GUIDES) -> np.ndarray | N
         return None
     best = sorted(policies.values(), key=lambda item: -item[0])[:limit]
     return np.stack([policy for _, policy in best])
+
+
+RESULT_KEYS = ("value", "returns", "actions", "partition", "partition_violations",
+               "split_margin", "fullest_room", "steps")
+
+
+def previous_levels(path: Path, args, levels) -> dict[str, tuple[dict, dict, float]]:
+    """The `levels`' (results, replay checks, search time) from an earlier yardstick.json with
+    the same starts (its arrays as numpy arrays), for a run that searches the others."""
+    document = json.loads(path.read_text())
+    if (document["starts"]["jittered"], document["starts"]["seed"]) != (args.starts, args.seed):
+        raise ValueError(f"{path} was searched from other starts ({document['starts']})")
+    out = {}
+    for level in levels:
+        stored = document["levels"][level]
+        result = {k: (np.asarray(stored[k]) if isinstance(stored[k], list) else stored[k])
+                  for k in RESULT_KEYS}
+        out[level] = (result, stored["checks"], stored["search_s"])
+    return out
 
 
 def check_replays(level_results: dict[str, dict], states, starts, reference_starts: int,
@@ -248,7 +271,15 @@ def main(argv: list[str] | None = None) -> int:
     states = planning.start_states(env, starts, tuple(range(len(sc.CASES))))
     print(f"yardstick: {len(starts)} starts (the nominal one and {args.starts} jittered) x "
           f"{len(sc.CASES)} cases, levels {', '.join(planning.LEVELS)}", flush=True)
-    results, timings, floors = {}, {}, {}
+    results, timings, floors, checks, kept = {}, {}, {}, {}, {}
+    searched_levels = tuple(args.levels or planning.LEVELS)
+    if set(searched_levels) != set(planning.LEVELS):
+        try:
+            kept = previous_levels(args.out / "yardstick.json", args,
+                                   [lv for lv in planning.LEVELS if lv not in searched_levels])
+        except (OSError, ValueError, KeyError) as error:
+            print(f"error: --levels: {error}", file=sys.stderr)
+            return 2
     try:
         floor_start = time.perf_counter()
         plans = feasibility.receiver_plans()
@@ -257,6 +288,9 @@ def main(argv: list[str] | None = None) -> int:
               f"({time.perf_counter() - floor_start:.0f} s)", flush=True)
         for level in planning.LEVELS:
             guide, floors[level] = planning.open_loop_guide(level, scores, plans)
+            if level in kept:
+                results[level], checks[level], timings[level] = kept[level]
+                continue
             trained = run_guides(args.guide_runs, level)
             if trained is not None:
                 guide = np.concatenate([guide[None], trained])
@@ -266,16 +300,15 @@ def main(argv: list[str] | None = None) -> int:
             result = planning.search_starts(level, states, guide, args.chunk,
                                             progress=lambda m: print(m, flush=True))
             timings[level] = time.perf_counter() - level_start
-            results[level] = {k: getattr(result, k) for k in (
-                "value", "returns", "actions", "partition", "partition_violations",
-                "split_margin", "fullest_room", "steps")}
+            results[level] = {k: getattr(result, k) for k in RESULT_KEYS}
             if results[level]["partition_violations"] > 0:
                 print(f"error: the {level} partition does not hold (observation difference "
                       f"{results[level]['partition_violations']:.2e})", file=sys.stderr)
                 return 1
         replay_start = time.perf_counter()
-        checks = check_replays(results, states, starts, args.reference_starts,
-                               progress=lambda m: print(m, flush=True))
+        checks.update(check_replays({lv: results[lv] for lv in searched_levels}, states,
+                                    starts, args.reference_starts,
+                                    progress=lambda m: print(m, flush=True)))
         replay_s = time.perf_counter() - replay_start
     except KeyboardInterrupt:
         print("interrupted: nothing written", file=sys.stderr)
@@ -285,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     document = {
         "starts": {"nominal": True, "jittered": args.starts, "seed": args.seed},
         "guide_runs": [str(path) for path in args.guide_runs],
+        "searched_levels": list(searched_levels),
         "cases": list(CASE_LABELS), "weights": planning.case_weights().tolist(),
         "levels": {level: {
             "config": {k: v for k, v in vars(planning.LEVEL_CONFIGS[level]).items()},
