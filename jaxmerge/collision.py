@@ -21,6 +21,8 @@ Written for one environment (batch with `jax.vmap`).
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -32,20 +34,34 @@ OBSTACLE_WIDTH = 2.0  # m, `RoadObject.WIDTH`
 NUM_OBJECTS = sc.NUM_VEHICLES + 1
 OBSTACLE = sc.NUM_VEHICLES
 
-HALF_LENGTH = np.array([VEHICLE_LENGTH] * sc.NUM_VEHICLES + [OBSTACLE_LENGTH]) / 2  # (O,) m
-HALF_WIDTH = np.array([VEHICLE_WIDTH] * sc.NUM_VEHICLES + [OBSTACLE_WIDTH]) / 2  # (O,) m
-DIAGONAL = np.sqrt((2 * HALF_LENGTH) ** 2 + (2 * HALF_WIDTH) ** 2)  # `RoadObject.diagonal`
 
-# The checks in `Road.step`'s order: for each i, the vehicles after it, then the obstacle.
-PAIRS = tuple((i, j) for i in range(sc.NUM_VEHICLES)
-              for j in list(range(i + 1, sc.NUM_VEHICLES)) + [OBSTACLE])
-# SHARE[k, p]: the part of pair p's translation that becomes vehicle k's impact: +1/2 as its
-# first object, -1/2 as its second, +1 against the obstacle (0 when k is not in the pair).
-SHARE = np.zeros((sc.NUM_VEHICLES, len(PAIRS)))
-for _p, (_a, _b) in enumerate(PAIRS):
-    SHARE[_a, _p] = 1.0 if _b == OBSTACLE else 0.5
-    if _b != OBSTACLE:
-        SHARE[_b, _p] = -0.5
+@functools.cache
+def pair_layout(num_vehicles: int):
+    """(pairs, share, half_length, half_width, diagonal) for a road of `num_vehicles` vehicles
+    and the obstacle last (slot `num_vehicles`): the checks in `Road.step`'s order (for each
+    i, the vehicles after it, then the obstacle); share[k, p], the part of pair p's
+    translation that becomes vehicle k's impact: +1/2 as its first object, -1/2 as its second,
+    +1 against the obstacle (0 when k is not in the pair); per-object (O,) half sizes (m) and
+    `RoadObject.diagonal`."""
+    obstacle = num_vehicles
+    pairs = tuple((i, j) for i in range(num_vehicles)
+                  for j in list(range(i + 1, num_vehicles)) + [obstacle])
+    share = np.zeros((num_vehicles, len(pairs)))
+    for p, (a, b) in enumerate(pairs):
+        share[a, p] = 1.0 if b == obstacle else 0.5
+        if b != obstacle:
+            share[b, p] = -0.5
+    half_length = np.array([VEHICLE_LENGTH] * num_vehicles + [OBSTACLE_LENGTH]) / 2
+    half_width = np.array([VEHICLE_WIDTH] * num_vehicles + [OBSTACLE_WIDTH]) / 2
+    diagonal = np.sqrt((2 * half_length) ** 2 + (2 * half_width) ** 2)
+    # `_pairs` lists, for each i, the objects after it: the vehicles then the obstacle.
+    assert [(a, b) for a in range(num_vehicles)
+            for b in range(a + 1, num_vehicles + 1)] == list(pairs)
+    return pairs, share, half_length, half_width, diagonal
+
+
+# The paper's road (six vehicles): the checks in `Road.step`'s order and their impact shares.
+PAIRS, SHARE, HALF_LENGTH, HALF_WIDTH, DIAGONAL = pair_layout(sc.NUM_VEHICLES)
 
 
 def _interval_distance(min_a, max_a, min_b, max_b):
@@ -58,15 +74,11 @@ def _pairs(values):
 
     Built from static slices (no gather): XLA fuses them with the arithmetic that follows.
     """
+    num_objects = values.shape[-1]
     first = jnp.concatenate([jnp.broadcast_to(values[..., i:i + 1], values.shape[:-1] + (
-        NUM_OBJECTS - 1 - i,)) for i in range(sc.NUM_VEHICLES)], axis=-1)
-    second = jnp.concatenate([values[..., i + 1:] for i in range(sc.NUM_VEHICLES)], axis=-1)
+        num_objects - 1 - i,)) for i in range(num_objects - 1)], axis=-1)
+    second = jnp.concatenate([values[..., i + 1:] for i in range(num_objects - 1)], axis=-1)
     return first, second
-
-
-# `_pairs` lists, for each i, the objects after it: the vehicles then the obstacle, which is
-# `PAIRS`' order.
-assert [(a, b) for a in range(sc.NUM_VEHICLES) for b in range(a + 1, NUM_OBJECTS)] == list(PAIRS)
 
 
 def pair_tests(position, cos, sin, speed, dt: float):
@@ -83,14 +95,15 @@ def pair_tests(position, cos, sin, speed, dt: float):
     Every quantity is a (P,) array of scalars (no trailing vector axes), so that XLA's CPU
     backend fuses the whole test into a few vectorised loops over the batch.
     """
+    _, _, half_length, half_width, diagonal = pair_layout(position.shape[-2] - 1)
     ax_, bx = _pairs(position[..., 0])
     ay, by = _pairs(position[..., 1])
     ac, bc = _pairs(cos)
     as_, bs = _pairs(sin)
     a_speed, b_speed = _pairs(speed)
-    a_hl, b_hl = _pairs(jnp.asarray(HALF_LENGTH, position.dtype))
-    a_hw, b_hw = _pairs(jnp.asarray(HALF_WIDTH, position.dtype))
-    a_diag, b_diag = _pairs(jnp.asarray(DIAGONAL, position.dtype))
+    a_hl, b_hl = _pairs(jnp.asarray(half_length, position.dtype))
+    a_hw, b_hw = _pairs(jnp.asarray(half_width, position.dtype))
+    a_diag, b_diag = _pairs(jnp.asarray(diagonal, position.dtype))
     # Relative displacement over dt: velocity_a dt - velocity_b dt.
     disp_x = (a_speed * ac) * dt - (b_speed * bc) * dt
     disp_y = (a_speed * as_) * dt - (b_speed * bs) * dt
@@ -137,11 +150,11 @@ def resolve(crashed, intersecting, will_intersect, translation):
     """The outcome of `Road.step`'s pair loop for the vehicles.
 
     Args:
-        crashed: (6,) bool, after integration.
+        crashed: (N,) bool, after integration (N vehicles: 6 on the paper's road).
         intersecting, will_intersect: (P,) bool; translation: (P, 2) m, from `pair_tests`.
 
     Returns:
-        (crashed (6,), impact (6, 2) m, has_impact (6,)): a vehicle's impact comes from the
+        (crashed (N,), impact (N, 2) m, has_impact (N,)): a vehicle's impact comes from the
         last pair, in `PAIRS` order, that will intersect it.
 
     The pair loop is unrolled as highway-env runs it, on per-vehicle scalars: 21 selects per
@@ -149,16 +162,18 @@ def resolve(crashed, intersecting, will_intersect, translation):
     (batch, 6, P) array and cost this test 3 times as much under `vmap`.)
     """
     dtype = translation.dtype
-    crashed = [crashed[k] for k in range(sc.NUM_VEHICLES)]
-    impact_x = [jnp.zeros((), dtype)] * sc.NUM_VEHICLES
-    impact_y = [jnp.zeros((), dtype)] * sc.NUM_VEHICLES
-    has_impact = [jnp.zeros((), bool)] * sc.NUM_VEHICLES
-    for p, (a, b) in enumerate(PAIRS):
+    n = crashed.shape[0]
+    pairs, shares, *_ = pair_layout(n)
+    crashed = [crashed[k] for k in range(n)]
+    impact_x = [jnp.zeros((), dtype)] * n
+    impact_y = [jnp.zeros((), dtype)] * n
+    has_impact = [jnp.zeros((), bool)] * n
+    for p, (a, b) in enumerate(pairs):
         hit, will = intersecting[p], will_intersect[p]
         for k in (a, b):
-            if k == OBSTACLE:
+            if k == n:  # the obstacle
                 continue
-            share = SHARE[k, p]
+            share = shares[k, p]
             crashed[k] = crashed[k] | hit
             impact_x[k] = jnp.where(will, share * translation[p, 0], impact_x[k])
             impact_y[k] = jnp.where(will, share * translation[p, 1], impact_y[k])

@@ -10,10 +10,17 @@ vehicles' `target_lane_index`: a human deciding later sees the targets that earl
 set in the same pass. The targets are therefore updated slot by slot (a static loop of six);
 everything that does not depend on the order is computed for all vehicles at once.
 
+The vehicle count is static: a `Fleet` says how many meta-action (`MDPVehicle`) slots lead
+the list, each with its target speeds, and how many humans follow them. Every function takes
+it as a static argument, the paper's six vehicles (`PAPER_FLEET`) by default; the loops over
+vehicles unroll over its counts (`jaxmerge.multi_agent` runs other layouts through them).
+
 Written for one environment (batch with `jax.vmap`).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -31,71 +38,113 @@ IS_HUMAN = np.isin(np.arange(sc.NUM_VEHICLES), HUMANS)
 TARGET_SPEEDS = (sc.AV1_TARGET_SPEEDS, sc.AV2_TARGET_SPEEDS)
 
 
-def apply_meta_actions(vehicles: VehicleState, actions) -> VehicleState:
-    """`action_type.act` for AV 1 and the sender's act for AV 2: (2,) int actions (IDLE = none).
+@dataclasses.dataclass(frozen=True)
+class Fleet:
+    """The road's vehicles by kind, in `road.vehicles` order (static, hashable).
+
+    Attributes:
+        target_speeds: per meta-action vehicle (slots 0..C-1, `MDPVehicle`), its target speeds
+            (m/s).
+        num_humans: the `IDMVehicle`s, slots C..N-1.
+    """
+
+    target_speeds: tuple[tuple[float, ...], ...]
+    num_humans: int
+
+    @property
+    def num_controlled(self) -> int:
+        return len(self.target_speeds)
+
+    @property
+    def num_vehicles(self) -> int:
+        return self.num_controlled + self.num_humans
+
+    @property
+    def humans(self) -> np.ndarray:
+        return np.arange(self.num_controlled, self.num_vehicles)
+
+    @property
+    def controlled(self) -> np.ndarray:
+        return np.arange(self.num_controlled)
+
+    @property
+    def is_human(self) -> np.ndarray:
+        return np.arange(self.num_vehicles) >= self.num_controlled
+
+
+PAPER_FLEET = Fleet(TARGET_SPEEDS, sc.NUM_HUMANS)  # AV 1, AV 2, four humans
+
+
+def apply_meta_actions(vehicles: VehicleState, actions,
+                       fleet: Fleet = PAPER_FLEET) -> VehicleState:
+    """`action_type.act` for every meta-action vehicle: (C,) int actions (IDLE = none); on the
+    paper's road AV 1's and the sender's act for AV 2.
 
     `ControlledVehicle.act(action)` runs `follow_road` first, then changes the targets.
     """
-    s, r = road.local_coordinates(vehicles.position[:2])
-    target_lane = control.follow_road(vehicles.target_lane[:2], s)
+    c = fleet.num_controlled
+    s, r = road.local_coordinates(vehicles.position[:c])
+    target_lane = control.follow_road(vehicles.target_lane[:c], s)
     lanes, speeds = [], []
-    for slot in (0, 1):
+    for slot in range(c):
         lane, speed = control.apply_meta_action(
             actions[slot], target_lane[slot], vehicles.target_speed[slot], vehicles.speed[slot],
-            s[slot], r[slot], TARGET_SPEEDS[slot])
+            s[slot], r[slot], fleet.target_speeds[slot])
         lanes.append(lane)
         speeds.append(speed)
     return vehicles.replace(
-        target_lane=vehicles.target_lane.at[:2].set(jnp.stack(lanes)),
-        target_speed=vehicles.target_speed.at[:2].set(jnp.stack(speeds)))
+        target_lane=vehicles.target_lane.at[:c].set(jnp.stack(lanes)),
+        target_speed=vehicles.target_speed.at[:c].set(jnp.stack(speeds)))
 
 
-def decide(vehicles: VehicleState, cos_heading, sin_heading):
+def decide(vehicles: VehicleState, cos_heading, sin_heading, fleet: Fleet = PAPER_FLEET):
     """`Road.act`: every vehicle's targets and (steering, acceleration) commands.
 
     Args:
-        vehicles: the road's vehicles; cos_heading, sin_heading: (6,) of their headings.
+        vehicles: the road's vehicles; cos_heading, sin_heading: (N,) of their headings.
+        fleet: the vehicles' kinds (static).
 
     Returns:
-        (vehicles with updated target_lane and timer, tan(steering) (6,),
-        acceleration (6,) m/s^2).
+        (vehicles with updated target_lane and timer, tan(steering) (N,),
+        acceleration (N,) m/s^2).
     """
     v = vehicles
+    n, is_human, avs = fleet.num_vehicles, fleet.is_human, fleet.controlled
     s, r = road.local_coordinates(v.position)  # (6, L)
     objects = traffic.make_objects(v.position, cos_heading, sin_heading, v.speed,
                                    v.target_speed, v.lane)
 
     # A crashed IDM vehicle returns from `act` before anything; MDP vehicles always act.
-    acts = ~(v.crashed & IS_HUMAN)
+    acts = ~(v.crashed & is_human)
     followed = jnp.where(acts, control.follow_road(v.target_lane, s), v.target_lane)
     on_target = v.lane == followed
     # MOBIL runs for humans on their target lane whose timer fires (`do_every`: delay < timer).
-    fires = acts & IS_HUMAN & on_target & (traffic.LANE_CHANGE_DELAY < v.timer)
+    fires = acts & is_human & on_target & (traffic.LANE_CHANGE_DELAY < v.timer)
     timer = jnp.where(fires, 0.0, v.timer)
     same_road = jnp.asarray(road.LANE_ROAD)[v.lane] == jnp.asarray(road.LANE_ROAD)[followed]
 
     # What each human's decision reads that does not depend on the order of decisions: its
     # IDM acceleration on its current lane, MOBIL's choice, and the pairwise abort conditions,
-    # each for the four humans at once and computed once (`fusion`): otherwise XLA evaluates
+    # each for the humans at once and computed once (`fusion`): otherwise XLA evaluates
     # them again in every reader of the decisions below, and in a loop it cannot vectorise.
-    h = HUMANS
-    me = traffic.select(objects, h)  # fields (4,)
+    h = fleet.humans
+    me = traffic.select(objects, h)  # fields (H,)
     front, _ = traffic.neighbours(objects, h, v.lane[h])
     idm_current = materialize(traffic.idm_acceleration(me, True, front.object, front.exists))
     mobil_target = materialize(
         traffic.mobil_choice(objects, h, v.lane[h], followed[h], s[h], r[h], idm_current))
-    everyone = traffic.select(objects, np.arange(sc.NUM_VEHICLES))
-    close_ahead = traffic.aborts_for(me.expand(-1), everyone.expand(0))  # (4, 6)
+    everyone = traffic.select(objects, np.arange(n))
+    close_ahead = traffic.aborts_for(me.expand(-1), everyone.expand(0))  # (H, N)
     close_ahead = materialize(close_ahead.astype(s.dtype)) > 0
 
     # Decisions in list order: the AVs' targets are the followed ones; the humans' abort rule
     # reads the targets of slots < i as already decided in this pass and of slots > i as they
     # were before it.
-    targets = [followed[i] if i in AVS else v.target_lane[i] for i in range(sc.NUM_VEHICLES)]
+    targets = [followed[i] if i in avs else v.target_lane[i] for i in range(n)]
     for k, i in enumerate(h):
         new_target = followed[i]
         abort = jnp.zeros((), bool)
-        for j in range(sc.NUM_VEHICLES):
+        for j in range(n):
             if j != i:
                 heading_there = (v.lane[j] != new_target) & (targets[j] == new_target)
                 abort = abort | (heading_there & close_ahead[k, j])
@@ -116,31 +165,33 @@ def decide(vehicles: VehicleState, cos_heading, sin_heading):
     idm_target = traffic.idm_acceleration(me, True, front.object, front.exists)
     idm = jnp.where(v.lane[h] != targets[h], jnp.minimum(idm_current, idm_target), idm_current)
     idm = materialize(jnp.clip(idm, -traffic.ACC_MAX, traffic.ACC_MAX))
-    acceleration = jnp.concatenate([speed_command[AVS], idm])
+    acceleration = jnp.concatenate([speed_command[avs], idm])
     return v.replace(target_lane=targets, timer=timer), steering, acceleration
 
 
 def heading_trigonometry(heading):
-    """(cos, sin) of the (6,) headings, computed once for all their readers (`fusion`)."""
+    """(cos, sin) of the (N,) headings, computed once for all their readers (`fusion`)."""
     return tuple(materialize(jnp.stack([jnp.cos(heading), jnp.sin(heading)])))
 
 
-def substep(vehicles: VehicleState) -> VehicleState:
+def substep(vehicles: VehicleState, fleet: Fleet = PAPER_FLEET) -> VehicleState:
     """`Road.act` then `Road.step(dt)`: decisions, integration, lanes, collisions."""
-    return substep_with_trigonometry(vehicles, *heading_trigonometry(vehicles.heading))[0]
+    return substep_with_trigonometry(vehicles, *heading_trigonometry(vehicles.heading),
+                                     fleet=fleet)[0]
 
 
-def substep_with_trigonometry(vehicles: VehicleState, cos_heading, sin_heading):
-    """`substep`, given the headings' (6,) cos and sin; returns (vehicles, cos, sin) after it.
+def substep_with_trigonometry(vehicles: VehicleState, cos_heading, sin_heading,
+                              fleet: Fleet = PAPER_FLEET):
+    """`substep`, given the headings' (N,) cos and sin; returns (vehicles, cos, sin) after it.
 
     The decisions and the integration read the headings before the step, the collision test
     after it, which are the next sub-step's: each sub-step evaluates the trigonometry once.
     """
-    vehicles, tan_steering, acceleration = decide(vehicles, cos_heading, sin_heading)
+    vehicles, tan_steering, acceleration = decide(vehicles, cos_heading, sin_heading, fleet)
     position, heading, speed, crashed = kinematics.integrate(
         vehicles.position, vehicles.heading, cos_heading, sin_heading, vehicles.speed,
         tan_steering, acceleration, vehicles.crashed, vehicles.impact, vehicles.has_impact, DT)
-    timer = jnp.where(IS_HUMAN, vehicles.timer + DT, vehicles.timer)  # `IDMVehicle.step`
+    timer = jnp.where(fleet.is_human, vehicles.timer + DT, vehicles.timer)  # `IDMVehicle.step`
     lane = road.closest_lane(position, heading)  # `Vehicle.on_state_update`
     cos_heading, sin_heading = heading_trigonometry(heading)
 
@@ -161,10 +212,11 @@ def substep_with_trigonometry(vehicles: VehicleState, cos_heading, sin_heading):
     return vehicles, cos_heading, sin_heading
 
 
-def policy_step(vehicles: VehicleState, actions) -> VehicleState:
-    """One policy step: the meta-actions (2,) of AV 1 and AV 2, then SUBSTEPS sub-steps."""
-    vehicles = apply_meta_actions(vehicles, actions)
+def policy_step(vehicles: VehicleState, actions, fleet: Fleet = PAPER_FLEET) -> VehicleState:
+    """One policy step: the meta-actions (C,) (on the paper's road AV 1's and AV 2's), then
+    SUBSTEPS sub-steps."""
+    vehicles = apply_meta_actions(vehicles, actions, fleet)
     vehicles, _, _ = jax.lax.fori_loop(
-        0, sc.SUBSTEPS, lambda _, carry: substep_with_trigonometry(*carry),
+        0, sc.SUBSTEPS, lambda _, carry: substep_with_trigonometry(*carry, fleet=fleet),
         (vehicles, *heading_trigonometry(vehicles.heading)))
     return vehicles

@@ -41,8 +41,10 @@ _HIGHWAY = np.isin(np.arange(sc.NUM_LANES), sc.HIGHWAY_LANE_IDS)
 _RIGHT_LANE = np.isin(np.arange(sc.NUM_LANES), sc.RIGHT_HIGHWAY_LANE_IDS)
 
 
-def initial_vehicles(lane, s, speed) -> VehicleState:
-    """The vehicles as highway-env creates them: (6,) lane ids, s (m) on them, speeds (m/s).
+def initial_vehicles(lane, s, speed, fleet: dynamics.Fleet = dynamics.PAPER_FLEET
+                     ) -> VehicleState:
+    """The vehicles as highway-env creates them: (N,) lane ids, s (m) on them, speeds (m/s);
+    `fleet` (static) says which slots are meta-action vehicles (the paper's six by default).
 
     Position `lane.position(s, 0)`, heading 0, lane = `get_closest_lane_index`, target lane =
     that lane, target speed = the speed (MDP vehicles: snapped to their nearest target
@@ -57,18 +59,19 @@ def initial_vehicles(lane, s, speed) -> VehicleState:
     position = jnp.stack([x0 + s, y], axis=-1)
     heading = jnp.zeros_like(s)
     target_speed = speed
-    for slot, speeds in enumerate(dynamics.TARGET_SPEEDS):
+    n = fleet.num_vehicles
+    for slot, speeds in enumerate(fleet.target_speeds):
         index = control.speed_to_index(speed[slot], speeds)
         target_speed = target_speed.at[slot].set(jnp.asarray(speeds, s.dtype)[index])
-    timer = jnp.where(dynamics.IS_HUMAN,
+    timer = jnp.where(fleet.is_human,
                       jnp.remainder((position[:, 0] + position[:, 1]) * np.pi,
                                     traffic.LANE_CHANGE_DELAY), 0.0)
     current = road.closest_lane(position, heading)
     return VehicleState(position=position, heading=heading, speed=speed, lane=current,
                         target_lane=current, target_speed=target_speed,
-                        crashed=jnp.zeros(sc.NUM_VEHICLES, bool),
-                        impact=jnp.zeros((sc.NUM_VEHICLES, 2), s.dtype),
-                        has_impact=jnp.zeros(sc.NUM_VEHICLES, bool), timer=timer)
+                        crashed=jnp.zeros(n, bool),
+                        impact=jnp.zeros((n, 2), s.dtype),
+                        has_impact=jnp.zeros(n, bool), timer=timer)
 
 
 class IntentMerge:

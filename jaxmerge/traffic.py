@@ -82,11 +82,12 @@ class Neighbour:
     object: RoadObject
     exists: jnp.ndarray
     slot: jnp.ndarray
+    obstacle_slot: int = struct.field(pytree_node=False, default=OBSTACLE_SLOT)
 
     @property
     def is_vehicle(self):
         """Whether the neighbour exists and is a vehicle (not the obstacle)."""
-        return self.exists & (self.slot != OBSTACLE_SLOT)
+        return self.exists & (self.slot != self.obstacle_slot)
 
 
 def _on_lane_bits(s, r):
@@ -96,10 +97,10 @@ def _on_lane_bits(s, r):
 
 
 def make_objects(position, cos, sin, speed, target_speed, lane) -> tuple[RoadObject, ...]:
-    """The seven objects, in list order, from the vehicles' (6,) fields and the obstacle;
-    every field a scalar. cos, sin: (6,) of the headings, computed once by the caller
-    (`dynamics.heading_trigonometry`; see `fusion`: otherwise XLA evaluates the trigonometry
-    in every consumer of every field)."""
+    """The N + 1 objects, in list order, from the vehicles' (N,) fields and the obstacle last
+    (N = 6 on the paper's road); every field a scalar. cos, sin: (N,) of the headings,
+    computed once by the caller (`dynamics.heading_trigonometry`; see `fusion`: otherwise XLA
+    evaluates the trigonometry in every consumer of every field)."""
     dtype = position.dtype
     s, r = road.local_coordinates(position)  # (6, 9)
     on_lanes = _on_lane_bits(s, r)
@@ -108,7 +109,7 @@ def make_objects(position, cos, sin, speed, target_speed, lane) -> tuple[RoadObj
         RoadObject(x=position[k, 0], vx=speed[k] * cos[k], vy=speed[k] * sin[k],
                    dir_x=cos[k], dir_y=sin[k], speed=speed[k], target_speed=target_speed[k],
                    lane_x0=lane_x0[k], on_lanes=on_lanes[k])
-        for k in range(sc.NUM_VEHICLES))
+        for k in range(position.shape[0]))
     obstacle_position = jnp.asarray(sc.OBSTACLE_POSITION, dtype)
     zero = jnp.zeros((), dtype)
     obstacle = RoadObject(
@@ -128,7 +129,7 @@ def neighbours(objects: tuple[RoadObject, ...], ego_slots, query_lane):
     """`Road.neighbour_vehicles(vehicle, lane)` with connected lanes, for E egos at once.
 
     Args:
-        objects: the road's seven objects, from `make_objects`.
+        objects: the road's objects, from `make_objects` (the obstacle last).
         ego_slots: (E,) the egos' static slots.
         query_lane: (E,) int lane ids to search, per ego.
 
@@ -158,7 +159,8 @@ def neighbours(objects: tuple[RoadObject, ...], ego_slots, query_lane):
                         jax.tree.map(lambda new, old, r=replace: jnp.where(r, new, old), other,
                                      found[1]),
                         jnp.where(replace, slot, found[2])]
-    return tuple(Neighbour(object=obj, exists=slot >= 0, slot=slot)
+    return tuple(Neighbour(object=obj, exists=slot >= 0, slot=slot,
+                           obstacle_slot=len(objects) - 1)
                  for _, obj, slot in (front, rear))
 
 

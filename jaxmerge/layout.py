@@ -1,0 +1,395 @@
+"""The scenario as data: which vehicles start where, who sends an intent, who receives it.
+
+A `Layout` is a frozen (hashable, static) description of one scenario on highway-env's merge
+road: K receivers (meta-action vehicles driven by the agents), M senders (meta-action vehicles
+driven by their committed intents, the paper's sender rule) and H humans (`IDMVehicle`), each
+with a nominal start (lane, longitudinal position s, speed) and a uniform jitter. A sender's
+intent and trigger are fixed or drawn per episode, as the paper draws them: the intent
+uniformly over its allowed intents, then (for a non-IDLE intent) the trigger uniformly over
+`scenario.TRIGGERS[intent]`, unless fixed.
+
+Both simulators build their episodes from it: the JAX `jaxmerge.multi_agent.MultiAgentMerge`
+and the highway-env reference `jaxmerge.multi_agent_reference.MultiAgentMergeEnv`. Vehicle
+slots follow `road.vehicles` order: receivers 0..K-1, senders K..K+M-1, humans after them. On
+the paper's layout (`PAPER`) that is slot 0 AV 1, slot 1 AV 2, slots 2-5 the humans, the order
+of `scenario.py`. How to write one: docs/layouts.md.
+
+    from jaxmerge.layout import Layout, Sender, Start
+    mine = Layout(
+        name="mine",
+        receivers=(Start("j-k-0", 45, 20), Start("j-k-0", 15, 20)),
+        senders=(Sender("a-b-1", 30, 30),),                  # intent and trigger drawn
+        humans=(Start("a-b-0", 70, 30, 5, 1), Start("a-b-1", 145, 30, 5, 1)))
+
+Units: metres, seconds, m/s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from jaxmerge import scenario as sc
+from jaxmerge.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH
+
+ROAD_END_X = sum(sc.SECTION_ENDS)  # m: x where the highway's last section c-d ends (460 m)
+DEFAULT_OBSERVED_VEHICLES = 5  # highway-env Kinematics' `vehicles_count` default (ego included)
+
+
+def lane_id(lane) -> int:
+    """A lane id from an id (int), a lane index tuple ("a", "b", 1) or a string "a-b-1"."""
+    if isinstance(lane, str):
+        parts = lane.split("-")
+        if len(parts) != 3 or not parts[2].isdigit():
+            raise ValueError(f"lane {lane!r}: write it 'from-to-index', e.g. 'a-b-1'")
+        lane = (parts[0], parts[1], int(parts[2]))
+    if isinstance(lane, tuple):
+        if lane not in sc.LANE_ID:
+            raise ValueError(f"lane {lane!r} is not on the merge road; lanes: {sc.LANE_INDICES}")
+        return sc.LANE_ID[lane]
+    if isinstance(lane, bool) or not isinstance(lane, int | np.integer):
+        raise ValueError(f"lane {lane!r} is neither a lane id nor a lane index")
+    if not 0 <= int(lane) < sc.NUM_LANES:
+        raise ValueError(f"lane id {lane} is not one of 0..{sc.NUM_LANES - 1}")
+    return int(lane)
+
+
+@dataclasses.dataclass(frozen=True)
+class Start:
+    """One vehicle's nominal start and its jitter.
+
+    Attributes:
+        lane: lane id, index tuple or "from-to-index" string (stored as the id).
+        s: longitudinal position on the lane (m).
+        speed: initial speed (m/s).
+        s_jitter: half-width (m) of the uniform jitter of s at each episode.
+        speed_jitter: half-width (m/s) of the uniform jitter of the speed.
+    """
+
+    lane: int
+    s: float
+    speed: float
+    s_jitter: float = 0.0
+    speed_jitter: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "lane", lane_id(self.lane))
+        for name in ("s", "speed", "s_jitter", "speed_jitter"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise ValueError(f"{name} = {value!r} is not a number")
+            if not math.isfinite(float(value)):
+                raise ValueError(f"{name} = {value!r} is not finite")
+            object.__setattr__(self, name, float(value))
+        if self.s_jitter < 0 or self.speed_jitter < 0:
+            raise ValueError("s_jitter and speed_jitter must be >= 0")
+
+    @property
+    def x_range(self) -> tuple[float, float]:
+        """The x (m) of its centre over the jitter (every lane runs along +x)."""
+        x0 = sc.LANES[self.lane].x0
+        return x0 + self.s - self.s_jitter, x0 + self.s + self.s_jitter
+
+
+@dataclasses.dataclass(frozen=True)
+class Sender(Start):
+    """A sender's start, its intent and trigger.
+
+    Attributes:
+        intent: one of `scenario.INTENTS` (fixed), a tuple of them (drawn uniformly per
+            episode) or None (drawn over all four, as the paper).
+        trigger: the x (m) at which the sender takes its committed action (fixed; any x on
+            the road ahead of its start), or None: drawn uniformly over
+            `scenario.TRIGGERS[intent]` per episode. Only with a fixed, non-IDLE intent.
+    """
+
+    intent: str | tuple[str, ...] | None = None
+    trigger: float | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        intents = sc.INTENTS if self.intent is None else (
+            (self.intent,) if isinstance(self.intent, str) else tuple(self.intent))
+        if not intents:
+            raise ValueError("intent: give at least one intent (None draws all four)")
+        for name in intents:
+            if name not in sc.INTENTS:
+                raise ValueError(f"intent: unknown intent {name!r}; allowed: "
+                                 f"{', '.join(sc.INTENTS)}")
+        if len(set(intents)) != len(intents):
+            raise ValueError(f"intent: {intents} lists an intent twice")
+        object.__setattr__(self, "intent", self.intent if self.intent is None or isinstance(
+            self.intent, str) else intents)
+        if self.trigger is not None:
+            if len(intents) != 1 or intents[0] == "IDLE":
+                raise ValueError("trigger: a fixed trigger needs one fixed, non-IDLE intent")
+            object.__setattr__(self, "trigger", float(self.trigger))
+
+    @property
+    def intents(self) -> tuple[str, ...]:
+        """The intents drawn from (uniformly), in `scenario.INTENTS` numbering order given."""
+        if self.intent is None:
+            return sc.INTENTS
+        return (self.intent,) if isinstance(self.intent, str) else self.intent
+
+    def triggers(self, intent: str) -> tuple[float, ...]:
+        """The triggers drawn from (uniformly) under `intent`; () for IDLE."""
+        if intent == "IDLE":
+            return ()
+        return (self.trigger,) if self.trigger is not None else sc.TRIGGERS[intent]
+
+
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    """One episode's start of a layout (host side, what both simulators are built from).
+
+    Attributes:
+        intents: (M,) the senders' intents (names).
+        triggers: (M,) their trigger x (m); None for IDLE.
+        sharing: whether the receivers observe the senders' intents.
+        lanes, longitudinal, speeds: (N,) per slot: lane id, s (m), speed (m/s).
+    """
+
+    intents: tuple[str, ...]
+    triggers: tuple[float | None, ...]
+    sharing: bool
+    lanes: tuple[int, ...]
+    longitudinal: tuple[float, ...]
+    speeds: tuple[float, ...]
+
+    @property
+    def trigger_x(self) -> tuple[float, ...]:
+        return tuple(sc.NO_TRIGGER if t is None else t for t in self.triggers)
+
+    def scenario(self) -> sc.Scenario:
+        """The single-agent `Scenario` of the same start (one receiver, one sender, four humans
+        only: the paper's counts)."""
+        if len(self.intents) != 1 or len(self.lanes) != sc.NUM_VEHICLES:
+            raise ValueError("only an episode with the paper's vehicle counts is a Scenario")
+        return sc.Scenario(self.intents[0], self.triggers[0], self.sharing, self.lanes,
+                           self.longitudinal, self.speeds)
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """A scenario on the merge road, as data (see the module docstring).
+
+    Attributes:
+        name: a short name (the key in `LAYOUTS`).
+        receivers: (K >= 1) starts of the merging receivers, driven by the agents.
+        senders: (M >= 0) the senders, each with its intent and trigger.
+        humans: (H >= 1) the `IDMVehicle`s' starts.
+        receiver_target_speeds, sender_target_speeds: their `MDPVehicle` target speeds (m/s).
+        observed_vehicles: rows of each receiver's Kinematics observation (itself included).
+    """
+
+    name: str
+    receivers: tuple[Start, ...]
+    senders: tuple[Sender, ...]
+    humans: tuple[Start, ...]
+    receiver_target_speeds: tuple[float, ...] = sc.AV1_TARGET_SPEEDS
+    sender_target_speeds: tuple[float, ...] = sc.AV2_TARGET_SPEEDS
+    observed_vehicles: int = DEFAULT_OBSERVED_VEHICLES
+
+    def __post_init__(self):
+        for group, kind in (("receivers", Start), ("senders", Sender), ("humans", Start)):
+            value = getattr(self, group)
+            if isinstance(value, Start):
+                raise ValueError(f"{group}: give a tuple of starts, not one start")
+            value = tuple(value)
+            for i, start in enumerate(value):
+                if not isinstance(start, kind):
+                    raise ValueError(f"{group}[{i}]: expected a {kind.__name__}, got "
+                                     f"{type(start).__name__}")
+            object.__setattr__(self, group, value)
+        if not self.receivers:
+            raise ValueError("receivers: a layout needs at least one receiver, got 0")
+        if not self.humans:
+            raise ValueError("humans: a layout needs at least one human, got 0")
+        for name in ("receiver_target_speeds", "sender_target_speeds"):
+            speeds = tuple(float(v) for v in getattr(self, name))
+            if len(speeds) < 2 or any(b <= a for a, b in zip(speeds, speeds[1:], strict=False)):
+                raise ValueError(f"{name}: needs two or more increasing speeds, got {speeds}")
+            object.__setattr__(self, name, speeds)
+        if isinstance(self.observed_vehicles, bool) or not isinstance(
+                self.observed_vehicles, int) or self.observed_vehicles < 1:
+            raise ValueError(f"observed_vehicles: needs an integer >= 1, got "
+                             f"{self.observed_vehicles!r}")
+        self._check_starts()
+        self._check_triggers()
+
+    # ----------------------------------------------------------------------------- checks
+    def named_starts(self) -> list[tuple[str, Start]]:
+        """(field name, start) per slot, in slot order."""
+        return ([(f"receivers[{i}]", s) for i, s in enumerate(self.receivers)]
+                + [(f"senders[{i}]", s) for i, s in enumerate(self.senders)]
+                + [(f"humans[{i}]", s) for i, s in enumerate(self.humans)])
+
+    def _check_starts(self):
+        named = self.named_starts()
+        for name, start in named:
+            length = sc.LANES[start.lane].length
+            lo, hi = start.s - start.s_jitter, start.s + start.s_jitter
+            if lo < 0 or hi > length:
+                raise ValueError(
+                    f"{name}.s: {start.s} +- {start.s_jitter} m is off lane "
+                    f"{sc.LANE_INDICES[start.lane]}, which runs over s in [0, {length}] m")
+            vlo, vhi = start.speed - start.speed_jitter, start.speed + start.speed_jitter
+            if vlo < 0 or vhi > 40:
+                raise ValueError(f"{name}.speed: {start.speed} +- {start.speed_jitter} m/s is "
+                                 "outside [0, 40] m/s")
+        # Two rectangles heading along +x overlap when their centres are closer than a
+        # length along x and a width across (the lanes here are straight at their starts,
+        # the sine lane aside, where its y at the jittered s range is used).
+        for i, (name_a, a) in enumerate(named):
+            ya = _y_range(a)
+            for name_b, b in named[i + 1:]:
+                yb = _y_range(b)
+                if ya[0] - yb[1] >= VEHICLE_WIDTH or yb[0] - ya[1] >= VEHICLE_WIDTH:
+                    continue
+                (a_lo, a_hi), (b_lo, b_hi) = a.x_range, b.x_range
+                if a_lo - b_hi < VEHICLE_LENGTH and b_lo - a_hi < VEHICLE_LENGTH:
+                    raise ValueError(
+                        f"{name_b}: its start overlaps {name_a}'s (x {b_lo:g}-{b_hi:g} m and "
+                        f"{a_lo:g}-{a_hi:g} m with jitter; cars are {VEHICLE_LENGTH:g} m "
+                        "long)")
+
+    def _check_triggers(self):
+        for i, sender in enumerate(self.senders):
+            start_x = sender.x_range[1]
+            for intent in sender.intents:
+                for trigger in sender.triggers(intent):
+                    if not start_x < trigger <= ROAD_END_X:
+                        raise ValueError(
+                            f"senders[{i}].trigger: {trigger:g} m ({intent}) is off the road "
+                            f"ahead of the sender: it needs {start_x:g} < x <= {ROAD_END_X:g} m")
+
+    # ----------------------------------------------------------------------------- counts
+    @property
+    def num_receivers(self) -> int:
+        return len(self.receivers)
+
+    @property
+    def num_senders(self) -> int:
+        return len(self.senders)
+
+    @property
+    def num_humans(self) -> int:
+        return len(self.humans)
+
+    @property
+    def num_controlled(self) -> int:
+        """The meta-action (`MDPVehicle`) slots: receivers then senders."""
+        return self.num_receivers + self.num_senders
+
+    @property
+    def num_vehicles(self) -> int:
+        return self.num_controlled + self.num_humans
+
+    @property
+    def starts(self) -> tuple[Start, ...]:
+        return self.receivers + self.senders + self.humans
+
+    @property
+    def receiver_slots(self) -> np.ndarray:
+        return np.arange(self.num_receivers)
+
+    @property
+    def sender_slots(self) -> np.ndarray:
+        return np.arange(self.num_receivers, self.num_controlled)
+
+    @property
+    def target_speeds(self) -> tuple[tuple[float, ...], ...]:
+        """Per meta-action slot, its target speeds (m/s)."""
+        return ((self.receiver_target_speeds,) * self.num_receivers
+                + (self.sender_target_speeds,) * self.num_senders)
+
+    # ----------------------------------------------------------------------------- episodes
+    def nominal(self, intents: Sequence[str] | None = None,
+                triggers: Sequence[float | None] | None = None,
+                sharing: bool = True) -> Episode:
+        """The start without jitter; the senders' intents and triggers given (each sender's
+        fixed ones where it has them; its first allowed intent and first trigger otherwise)."""
+        if intents is None:
+            intents = tuple(s.intents[0] for s in self.senders)
+        intents = tuple(intents)
+        if triggers is None:
+            triggers = tuple((s.triggers(name) or (None,))[0]
+                             for s, name in zip(self.senders, intents, strict=True))
+        return self._episode(intents, tuple(triggers), sharing,
+                             np.zeros(self.num_vehicles), np.zeros(self.num_vehicles))
+
+    def sample(self, seed_or_rng: int | np.random.Generator | None = None,
+               sharing: bool = True) -> Episode:
+        """Draw an episode's start: per sender (in order) its intent, then its trigger; then
+        the humans' s jitter, their speed jitter, and (only where some are non-zero) the
+        receivers' and senders' jitters. On `PAPER` this draws what `Scenario.sample` does
+        from the same generator."""
+        rng = (seed_or_rng if isinstance(seed_or_rng, np.random.Generator)
+               else np.random.default_rng(seed_or_rng))
+        intents, triggers = [], []
+        for sender in self.senders:
+            intent = sender.intents[int(rng.integers(len(sender.intents)))]
+            options = sender.triggers(intent)
+            intents.append(intent)
+            triggers.append(options[int(rng.integers(len(options)))] if options else None)
+        ds, dv = self.draw_jitter(rng)
+        return self._episode(tuple(intents), tuple(triggers), sharing, ds, dv)
+
+    def draw_jitter(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) s and speed offsets drawn uniformly within each vehicle's jitter."""
+        def draw(starts, attr):
+            half = np.array([getattr(s, attr) for s in starts])
+            return rng.uniform(-half, half, len(starts))
+        humans = self.humans
+        controlled = self.receivers + self.senders
+        ds_h, dv_h = draw(humans, "s_jitter"), draw(humans, "speed_jitter")
+        ds_c = dv_c = np.zeros(len(controlled))
+        if any(s.s_jitter or s.speed_jitter for s in controlled):
+            ds_c, dv_c = draw(controlled, "s_jitter"), draw(controlled, "speed_jitter")
+        return np.concatenate([ds_c, ds_h]), np.concatenate([dv_c, dv_h])
+
+    def _episode(self, intents, triggers, sharing, ds, dv) -> Episode:
+        if len(intents) != self.num_senders or len(triggers) != self.num_senders:
+            raise ValueError(f"intents, triggers: need {self.num_senders} each")
+        for i, (sender, intent, trigger) in enumerate(zip(self.senders, intents, triggers,
+                                                          strict=True)):
+            if intent not in sender.intents:
+                raise ValueError(f"senders[{i}].intent: {intent!r} is not one of "
+                                 f"{sender.intents}")
+            if (trigger is None) != (intent == "IDLE"):
+                raise ValueError(f"senders[{i}].trigger: {trigger!r} does not fit {intent}")
+        starts = self.starts
+        return Episode(
+            intents=intents, triggers=tuple(None if t is None else float(t) for t in triggers),
+            sharing=bool(sharing), lanes=tuple(s.lane for s in starts),
+            longitudinal=tuple(float(s.s + d) for s, d in zip(starts, ds, strict=True)),
+            speeds=tuple(float(s.speed + d) for s, d in zip(starts, dv, strict=True)))
+
+
+def _y_range(start: Start) -> tuple[float, float]:
+    lane = sc.LANES[start.lane]
+    if not lane.sine:
+        return lane.y0, lane.y0
+    s = np.linspace(start.s - start.s_jitter, start.s + start.s_jitter, 9)
+    y = [sc.lane_position(start.lane, float(v))[1] for v in s]
+    return min(y), max(y)
+
+
+# --------------------------------------------------------------------------------------------
+# Shipped layouts.
+# --------------------------------------------------------------------------------------------
+def _human(lane: str, s: float, speed: float) -> Start:
+    return Start(lane, s, speed, sc.HUMAN_S_JITTER, sc.HUMAN_SPEED_JITTER)
+
+
+PAPER = Layout(
+    name="paper",
+    receivers=(Start(*sc.AV1_START),),
+    senders=(Sender(*sc.AV2_START),),
+    humans=tuple(Start(lane, s, v, sc.HUMAN_S_JITTER, sc.HUMAN_SPEED_JITTER)
+                 for lane, s, v in sc.HUMAN_STARTS),
+)
