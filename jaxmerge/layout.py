@@ -393,3 +393,40 @@ PAPER = Layout(
     humans=tuple(Start(lane, s, v, sc.HUMAN_S_JITTER, sc.HUMAN_SPEED_JITTER)
                  for lane, s, v in sc.HUMAN_STARTS),
 )
+
+# Two receivers on the ramp (the paper's AV 1 and one 30 m behind it), two senders: the paper's
+# AV 2, and a second one in lane 0 where the paper's first human starts (s = 70 m, 40 m ahead
+# of AV 2); that human moves 200 m ahead of it (b-c lane 0). The second sender draws IDLE or
+# FASTER only: its SLOWER would slow lane 0 in front of AV 2's blind LANE_LEFT, and LANE_LEFT
+# from lane 0 does nothing. (With the second sender 120 m ahead of a human in lane 0, that
+# human's IDM settles below 30 m/s and AV 2's LANE_LEFT behind it rear-ends it in 12 % of
+# jittered starts: `layout_feasibility`.)
+TWO_BY_TWO = Layout(
+    name="two_by_two",
+    receivers=(Start(*sc.AV1_START), Start("j-k-0", 15.0, 20.0)),
+    senders=(Sender(*sc.AV2_START), Sender("a-b-0", 70.0, 30.0, intent=("IDLE", "FASTER"))),
+    humans=(_human("b-c-0", 40.0, 30.0),) + PAPER.humans[1:],
+)
+
+# Three receivers 30 m apart on the ramp, the paper's sender, the paper's four humans and four
+# more far ahead (x 270-410 m), where the sender's FASTER (35 m/s) cannot reach them.
+ONE_BY_THREE = Layout(
+    name="one_by_three",
+    receivers=(Start("j-k-0", 75.0, 20.0), Start(*sc.AV1_START), Start("j-k-0", 15.0, 20.0)),
+    senders=(Sender(*sc.AV2_START),),
+    humans=PAPER.humans + (_human("b-c-0", 40.0, 30.0), _human("c-d-0", 50.0, 30.0),
+                           _human("c-d-1", 30.0, 30.0), _human("c-d-1", 100.0, 30.0)),
+)
+
+# 13 vehicles: the three receivers of ONE_BY_THREE, the two senders of TWO_BY_TWO, eight
+# humans: TWO_BY_TWO's four and four far ahead (x 340-420 m), spaced 70 m or more.
+DENSE = Layout(
+    name="dense",
+    receivers=ONE_BY_THREE.receivers,
+    senders=TWO_BY_TWO.senders,
+    humans=TWO_BY_TWO.humans + (_human("c-d-0", 40.0, 30.0), _human("c-d-0", 110.0, 30.0),
+                                _human("c-d-1", 30.0, 30.0), _human("c-d-1", 100.0, 30.0)),
+)
+
+LAYOUTS: dict[str, Layout] = {layout.name: layout for layout in
+                              (PAPER, TWO_BY_TWO, ONE_BY_THREE, DENSE)}
