@@ -5,7 +5,9 @@
 - `jaxmerge.IntentMerge`: the same scenario as jittable, vmappable JAX functions.
 
 Importing the package registers the gymnasium ids ``jaxmerge/IntentMerge-highway-v0`` (the
-reference) and ``jaxmerge/IntentMerge-v0`` (the JAX simulator, `jaxmerge.gym_adapter`).
+reference) and ``jaxmerge/IntentMerge-v0`` (the JAX simulator, `jaxmerge.gym_adapter`), and
+``jaxmerge/MultiAgentMerge-highway-v0`` (a `jaxmerge.layout.Layout` on highway-env with its
+multi-agent types, `jaxmerge.multi_agent_reference`; docs/layouts.md).
 The JAX parts are imported lazily, so using only the reference does not import JAX.
 """
 
@@ -16,6 +18,10 @@ from jaxmerge.scenario import CASES, INTENTS, TRIGGERS, Scenario
 gymnasium.register(
     id="jaxmerge/IntentMerge-highway-v0",
     entry_point="jaxmerge.reference:IntentMergeEnv",
+)
+gymnasium.register(
+    id="jaxmerge/MultiAgentMerge-highway-v0",
+    entry_point="jaxmerge.multi_agent_reference:MultiAgentMergeEnv",
 )
 gymnasium.register(id="jaxmerge/IntentMerge-v0",
                    entry_point="jaxmerge.gym_adapter:IntentMergeGymEnv",
