@@ -155,8 +155,121 @@ def parity(layout_name: str, n: int, first_seed: int) -> tuple[list[dict], list[
                               [(r["episode"], r["actions"]) for r in refs])
     assert all(r["dtype"] == "float64" for r in replays)
     errors = [compare(r, j) for r, j in zip(refs, replays, strict=True)]
-    summaries = [{"policy": r["spec"].policy, "steps": len(r["actions"]),
-                  "crashes": int(r["steps"]["crashed"][-1].sum()),
-                  "merged": int(np.sum(np.isin(r["steps"]["lane"][-1][:LAYOUTS[
-                      layout_name].num_receivers], sc.HIGHWAY_LANE_IDS)))} for r in refs]
-    return errors, summaries
+    return errors, [_summary(layout_name, r) for r in refs]
+
+
+def paper_equality(n: int, seed: int) -> dict[str, bool]:
+    """Whether `MultiAgentMerge(PAPER)` reproduces `IntentMerge` bitwise over n episodes of
+    random actions from `reset` (same keys): per compared field, all equal. Runs where it is
+    called (float64 in a float64 child)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxmerge.env import IntentMerge
+    from jaxmerge.layout import PAPER
+    from jaxmerge.multi_agent import MultiAgentMerge
+
+    single, multi = IntentMerge(), MultiAgentMerge(PAPER)
+    params = single.default_params
+
+    def run(key):
+        reset_key, action_key = jax.random.split(key)
+        _, s1 = single.reset(reset_key, params)
+        _, s2 = multi.reset(reset_key, params)
+        actions = jax.random.randint(action_key, (sc.MAX_EPISODE_STEPS,), 0, len(sc.ACTIONS))
+
+        def body(carry, action):
+            s1, s2 = carry
+            _, s1, r1, te1, tr1, i1 = single.transition(s1, action)
+            _, s2, r2, te2, tr2, i2 = multi.transition(s2, action[None])
+            one = {"vehicles": s1.vehicles, "reward": r1, "terminated": te1, "truncated": tr1,
+                   "sender_reward": i1["sender_reward"], "merge_step": s1.merge_step,
+                   "intent": s1.intent, "trigger_x": s1.trigger_x}
+            two = {"vehicles": s2.vehicles, "reward": r2[0], "terminated": te2[0],
+                   "truncated": tr2[0], "sender_reward": i2["sender_reward"][0],
+                   "merge_step": s2.merge_step[0], "intent": s2.intent[0],
+                   "trigger_x": s2.trigger_x[0]}
+            return (s1, s2), (one, two)
+
+        return jax.lax.scan(body, (s1, s2), actions)[1]
+
+    one, two = jax.jit(jax.vmap(run))(jax.random.split(jax.random.PRNGKey(seed), n))
+    equal = jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), one, two)
+    flat = jax.tree_util.tree_flatten_with_path(equal)[0]
+    return {jax.tree_util.keystr(path): value for path, value in flat} | {
+        "dtype": str(one["vehicles"].position.dtype)}
+
+
+def replay_many(requests: Sequence[tuple[str, Sequence[tuple[Episode, np.ndarray]]]],
+                equality: tuple[int, int] | None = None) -> dict:
+    """Several layouts' `jax_replay`s (and optionally `paper_equality(*equality)`) in one
+    call: one float64 child process for the whole default-run set."""
+    out = {"replays": [jax_replay(name, runs) for name, runs in requests]}
+    if equality is not None:
+        out["equality"] = paper_equality(*equality)
+    return out
+
+
+def parity_many(counts: dict[str, int], first_seed: int,
+                equality: tuple[int, int] | None = None) -> dict:
+    """`parity` for several layouts with one float64 child: {"errors": {layout: [...]},
+    "summaries": {layout: [...]}, "equality": ...}."""
+    from parity_tests.float64 import call_in_float64
+
+    refs = {name: [run_reference(spec) for spec in specs(name, n, first_seed)]
+            for name, n in counts.items()}
+    result = call_in_float64(
+        "parity_tests.multi_agent:replay_many",
+        [(name, [(r["episode"], r["actions"]) for r in runs]) for name, runs in refs.items()],
+        equality)
+    out = {"errors": {}, "summaries": {}, "equality": result.get("equality")}
+    for (name, runs), replays in zip(refs.items(), result["replays"], strict=True):
+        assert all(r["dtype"] == "float64" for r in replays)
+        out["errors"][name] = [compare(r, j) for r, j in zip(runs, replays, strict=True)]
+        out["summaries"][name] = [_summary(name, r) for r in runs]
+    return out
+
+
+def _summary(layout_name: str, run: dict) -> dict:
+    k = LAYOUTS[layout_name].num_receivers
+    return {"policy": run["spec"].policy, "steps": len(run["actions"]),
+            "crashes": int(run["steps"]["crashed"][-1].sum()),
+            "merged": int(np.sum(np.isin(run["steps"]["lane"][-1][:k], sc.HIGHWAY_LANE_IDS)))}
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m parity_tests.multi_agent [--episodes N] [--seed S] [--out FILE]``: the
+    parity figures of every shipped layout (max error per field over N episodes), as JSON."""
+    import argparse
+    import json
+    import platform
+    import time
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=912_000)
+    parser.add_argument("--out", default="benchmarks/parity_layouts.json")
+    args = parser.parse_args(argv)
+    started = time.time()
+    result = parity_many({name: args.episodes for name in LAYOUTS}, args.seed)
+    report = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "machine": platform.platform(), "episodes_per_layout": args.episodes,
+              "first_seed": args.seed, "seconds": round(time.time() - started, 1),
+              "layouts": {}}
+    for name, errors in result["errors"].items():
+        summaries = result["summaries"][name]
+        report["layouts"][name] = {
+            "vehicles": LAYOUTS[name].num_vehicles,
+            "max_error": {f: max(e[f] for e in errors) for f in CONTINUOUS},
+            "discrete_mismatches": {f: sum(e[f] for e in errors) for f in DISCRETE},
+            "policy_steps": sum(s["steps"] for s in summaries),
+            "episodes_with_crash": sum(s["crashes"] > 0 for s in summaries),
+            "receivers_merged": sum(s["merged"] for s in summaries),
+        }
+    with open(args.out, "w") as f:
+        json.dump(report, f, indent=2)
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
