@@ -1,0 +1,97 @@
+"""`MultiAgentMerge`'s functional API: shapes with agents leading, vmap, one trace, auto-reset,
+masks, the observation's intent columns. Parity with highway-env: parity_tests/."""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmerge import scenario as sc
+from jaxmerge.layout import LAYOUTS
+from jaxmerge.multi_agent import OBS_FEATURES, MultiAgentMerge
+
+ENV = MultiAgentMerge(LAYOUTS["two_by_two"])
+K, M, V = 2, 2, ENV.layout.observed_vehicles
+BATCH = 3
+
+
+@pytest.fixture(scope="module")
+def batched():
+    reset = jax.jit(jax.vmap(ENV.reset, in_axes=(0, None)))
+    def batched_step(keys, state, actions, params):
+        return jax.vmap(ENV.step, in_axes=(0, 0, 0, None))(keys, state, actions, params)
+
+    step = jax.jit(chex.assert_max_traces(batched_step, n=1))
+    avail = jax.jit(jax.vmap(ENV.avail_actions))
+    return reset, step, avail
+
+
+def test_shapes_under_vmap(batched):
+    reset, step, avail = batched
+    params = ENV.default_params
+    keys = jax.random.split(jax.random.key(0), BATCH)
+    obs, state = reset(keys, params)
+    assert obs.shape == (BATCH, K, V, OBS_FEATURES) and obs.dtype == jnp.float32
+    assert state.vehicles.position.shape == (BATCH, ENV.layout.num_vehicles, 2)
+    assert state.intent.shape == (BATCH, M)
+    mask = avail(state)
+    assert mask.shape == (BATCH, K, len(sc.ACTIONS)) and mask.dtype == jnp.bool_
+    assert bool(mask[..., sc.ACTION_ID["IDLE"]].all())
+    actions = jnp.ones((BATCH, K), jnp.int32)
+    obs, state, reward, terminated, truncated, info = step(keys, state, actions, params)
+    assert reward.shape == terminated.shape == truncated.shape == (BATCH, K)
+    assert info["sender_reward"].shape == (BATCH, M)
+    assert info["done"].shape == (BATCH,)
+    chex.assert_tree_all_finite((obs, reward))
+    step(keys, state, actions, params)  # a second call does not re-trace
+
+
+def test_different_keys_give_different_starts(batched):
+    reset, _, _ = batched
+    _, state = reset(jax.random.split(jax.random.key(1), BATCH), ENV.default_params)
+    position = np.asarray(state.vehicles.position)
+    assert not np.allclose(position[0], position[1])
+
+
+def test_auto_reset_after_the_time_limit(batched):
+    reset, step, _ = batched
+    params = ENV.default_params
+    keys = jax.random.split(jax.random.key(2), BATCH)
+    _, state = reset(keys, params)
+    hold = jnp.full((BATCH, K), sc.ACTION_ID["SLOWER"], jnp.int32)  # stay on the ramp
+    done = np.zeros(BATCH, bool)
+    for t in range(sc.MAX_EPISODE_STEPS):
+        keys = jax.vmap(lambda k, t=t: jax.random.fold_in(k, t))(keys)
+        _, state, _, terminated, truncated, info = step(keys, state, hold, params)
+        done |= np.asarray(info["done"])
+        if np.asarray(info["done"]).all():
+            break
+    assert done.all()
+    assert (np.asarray(state.step_count) <= sc.MAX_EPISODE_STEPS).all()
+
+
+def test_sharing_fills_the_senders_rows_only():
+    env = MultiAgentMerge(LAYOUTS["one_by_three"])
+    episode = env.layout.nominal(("SLOWER",), (190.0,), sharing=True)
+    obs, state = env.reset_to(episode)
+    obs = np.asarray(obs)
+    columns = obs[..., 5:]
+    assert (columns[:, 0] == 0).all()  # a receiver's own row
+    vector = np.array(sc.INTENT_VECTORS["SLOWER"], np.float32)
+    rows = columns.reshape(-1, 5)
+    assert all((r == 0).all() or (r == vector).all() for r in rows)
+    assert any((r == vector).all() for r in rows)
+    off = env.observe(state.replace(sharing=jnp.asarray(False)))
+    assert (np.asarray(off)[..., 5:] == 0).all()
+    np.testing.assert_array_equal(np.asarray(off)[..., :5], obs[..., :5])
+
+
+def test_receiver_on_the_ramp_cannot_change_lane_and_faster_is_masked_at_the_top():
+    env = MultiAgentMerge(LAYOUTS["paper"])
+    _, state = env.reset_to(env.layout.nominal(("IDLE",)))
+    mask = np.asarray(env.avail_actions(state))[0]
+    assert not mask[sc.ACTION_ID["LANE_LEFT"]] and not mask[sc.ACTION_ID["LANE_RIGHT"]]
+    assert mask[sc.ACTION_ID["FASTER"]] and not mask[sc.ACTION_ID["SLOWER"]]  # at 20 m/s
