@@ -63,3 +63,62 @@ def sender_crash_rates(layout: Layout, starts: int = 100, seed: int = 0) -> dict
 
 def case_label(case) -> str:
     return "+".join(name if trigger is None else f"{name}@{trigger:g}" for name, trigger in case)
+
+
+def receiver_plans(num_receivers: int, count: int, seed: int = 0) -> tuple[np.ndarray, ...]:
+    """`count` random joint plans: per receiver, its speed actions for the first 4 policy
+    steps (IDLE, FASTER or SLOWER each) and the step (4-15) from which it asks LANE_LEFT at
+    every step until it is on the highway (then IDLE). Returns (speed (P, K, 4), merge (P, K))."""
+    rng = np.random.default_rng(seed)
+    choices = np.array([sc.ACTION_ID[a] for a in ("IDLE", "FASTER", "SLOWER")], np.int32)
+    speed = choices[rng.integers(0, 3, (count, num_receivers, 4))]
+    merge = rng.integers(4, 16, (count, num_receivers)).astype(np.int32)
+    return speed, merge
+
+
+def receivers_can_merge(layout: Layout, plans: int = 512, seed: int = 0) -> dict[str, dict]:
+    """Per senders' case, from the nominal start: over `plans` random joint receiver plans
+    (`receiver_plans`), how many end (20 policy steps, or the episode's end) with every
+    receiver on the highway and none crashed, and the best such plan's summed return."""
+    env = MultiAgentMerge(layout)
+    params = env.default_params.replace(jitter=jnp.asarray(False))
+    cases = sender_cases(layout)
+    intents = jnp.asarray(np.array([[sc.INTENT_ID[name] for name, _ in case] for case in cases],
+                                   np.int32).reshape(len(cases), layout.num_senders))
+    triggers = jnp.asarray(np.array([[sc.NO_TRIGGER if t is None else t for _, t in case]
+                                     for case in cases]).reshape(len(cases),
+                                                                 layout.num_senders))
+    speed, merge = receiver_plans(layout.num_receivers, plans, seed)
+    highway = jnp.asarray(np.isin(np.arange(sc.NUM_LANES), sc.HIGHWAY_LANE_IDS))
+
+    def episode(intent, trigger_x, speed, merge):
+        _, state = env.jittered_start(jax.random.PRNGKey(0), intent, trigger_x, params)
+
+        def body(carry, t):
+            state, done, total = carry
+            on_highway = highway[state.vehicles.lane[:layout.num_receivers]]
+            action = jnp.where(t < 4, speed[:, jnp.minimum(t, 3)], sc.ACTION_ID["IDLE"])
+            action = jnp.where((t >= merge) & ~on_highway, sc.ACTION_ID["LANE_LEFT"], action)
+            _, next_state, reward, _, _, info = env.transition(state, action)
+            ended = info["episode_terminated"] | info["episode_truncated"]
+            state = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, next_state)
+            total = total + jnp.where(done, 0.0, jnp.sum(reward))
+            return (state, done | ended, total), None
+
+        init = (state, jnp.asarray(False), jnp.zeros((), state.vehicles.speed.dtype))
+        (state, _, total), _ = jax.lax.scan(body, init, jnp.arange(sc.MAX_EPISODE_STEPS))
+        k = layout.num_receivers
+        ok = jnp.all(state.merged) & ~jnp.any(state.vehicles.crashed[:k])
+        return ok, total
+
+    run = jax.jit(jax.vmap(jax.vmap(episode, in_axes=(None, None, 0, 0)),
+                           in_axes=(0, 0, None, None)))
+    ok, total = (np.asarray(x) for x in run(intents, triggers, jnp.asarray(speed),
+                                            jnp.asarray(merge)))
+    out = {}
+    for i, case in enumerate(cases):
+        good = ok[i]
+        out[case_label(case)] = {
+            "plans": int(plans), "merging_crash_free": int(good.sum()),
+            "best_return": float(total[i][good].max()) if good.any() else None}
+    return out
