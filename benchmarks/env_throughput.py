@@ -11,6 +11,13 @@ run in this one process, alternating, so their ratio holds on a noisy machine:
 
     python -m benchmarks.env_throughput                 # the full table -> benchmarks/RESULTS.md
     python -m benchmarks.env_throughput --n-envs 64 --no-write   # a quick look
+    python -m benchmarks.env_throughput --layouts-only  # the layouts -> layout_throughput.json
+
+`--layouts` (with `--layouts-only`, nothing else) adds the multi-agent layouts
+(`jaxmerge.layout.LAYOUTS`, `jaxmerge.multi_agent.MultiAgentMerge`): per layout at
+`--layout-n-envs`, compile time, env steps/s, agent steps/s (env steps x receivers) and
+vehicle sub-steps/s (env steps x 15 x vehicles), against `IntentMerge` in the same process
+(alternating), and the highway-env multi-agent reference's env steps/s.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from jaxmerge.reference import IntentMergeEnv
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 RAW = Path(__file__).with_name("env_throughput.json")
+LAYOUT_RAW = Path(__file__).with_name("layout_throughput.json")
 PLOT = Path(__file__).with_name("env_throughput.png")
 SECTION = "## Environment throughput"
 
@@ -194,6 +202,94 @@ def time_envpool(n_envs: int, steps: int, threads: int) -> dict | None:
             "steps_per_s": steps * n_envs / seconds}
 
 
+def make_layout_rollout(layout_name: str, n_envs: int, steps: int):
+    """A jitted function running `steps` auto-resetting policy steps of `n_envs` copies of a
+    layout's `MultiAgentMerge`, each receiver's action uniformly random."""
+    from jaxmerge.layout import LAYOUTS
+    from jaxmerge.multi_agent import MultiAgentMerge
+
+    env = MultiAgentMerge(LAYOUTS[layout_name])
+    params = env.default_params
+
+    def run(key):
+        reset_key, loop_key = jax.random.split(key)
+        _, state = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(reset_key, n_envs), params)
+
+        def body(carry, step_key):
+            state, total = carry
+            action_key, env_key = jax.random.split(step_key)
+            actions = jax.random.randint(action_key, (n_envs, env.num_agents), 0,
+                                         env.num_actions)
+            _, state, reward, _, _, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(env_key, n_envs), state, actions, params)
+            return (state, total + jnp.sum(reward)), None
+
+        (state, total), _ = jax.lax.scan(body, (state, 0.0), jax.random.split(loop_key, steps))
+        return total
+
+    return jax.jit(run)
+
+
+def _time_compiled(run, repeats: int) -> tuple[float, list[float]]:
+    key = jax.random.key(0)
+    start = time.perf_counter()
+    compiled = run.lower(key).compile()
+    compile_s = time.perf_counter() - start
+    compiled(key).block_until_ready()  # warm-up
+    times = []
+    for repeat in range(repeats):
+        start = time.perf_counter()
+        compiled(jax.random.key(repeat + 1)).block_until_ready()
+        times.append(time.perf_counter() - start)
+    return compile_s, times
+
+
+def time_layouts(names, n_envs: int, steps: int, repeats: int, reference_steps: int) -> dict:
+    """Per layout: compile time and throughput of `MultiAgentMerge` at `n_envs`, and of the
+    highway-env multi-agent reference (one env); `IntentMerge` at the same batch beside it."""
+    from jaxmerge.layout import LAYOUTS
+    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+
+    rows = []
+    single_compile, single_times = _time_compiled(make_jax_rollout(n_envs, steps), repeats)
+    for name in names:
+        layout = LAYOUTS[name]
+        compile_s, times = _time_compiled(make_layout_rollout(name, n_envs, steps), repeats)
+        env_steps = n_envs * steps / statistics.median(times)
+        reference = MultiAgentMergeEnv(layout)
+        reference.reset(seed=0)
+        rng = np.random.default_rng(0)
+        start = time.perf_counter()
+        for _ in range(reference_steps):
+            action = tuple(int(a) for a in rng.integers(0, 5, layout.num_receivers))
+            _, _, terminated, truncated, _ = reference.step(action)
+            if terminated or truncated:
+                reference.reset()
+        reference_s = time.perf_counter() - start
+        rows.append({
+            "layout": name, "vehicles": layout.num_vehicles,
+            "receivers": layout.num_receivers, "senders": layout.num_senders,
+            "n_envs": n_envs, "steps_per_env": steps, "compile_s": compile_s,
+            "seconds": times, "env_steps_per_s": env_steps,
+            "agent_steps_per_s": env_steps * layout.num_receivers,
+            "vehicle_substeps_per_s": env_steps * dynamics.sc.SUBSTEPS * layout.num_vehicles,
+            "reference_env_steps_per_s": reference_steps / reference_s})
+        print(f"{name} ({layout.num_vehicles} vehicles): {env_steps:,.0f} env steps/s, "
+              f"{rows[-1]['vehicle_substeps_per_s']:,.0f} vehicle sub-steps/s, compile "
+              f"{compile_s:.1f} s; highway-env {rows[-1]['reference_env_steps_per_s']:.1f} "
+              "env steps/s", flush=True)
+    single_compile_2, single_times_2 = _time_compiled(make_jax_rollout(n_envs, steps), repeats)
+    single = n_envs * steps / statistics.median(single_times + single_times_2)
+    print(f"IntentMerge at {n_envs}: {single:,.0f} steps/s (compile {single_compile:.1f} s)")
+    return {"date": datetime.date.today().isoformat(), "machine": machine(),
+            "dtype": str(jnp.asarray(0.0).dtype), "load_before": os.getloadavg()[0],
+            "intent_merge": {"n_envs": n_envs, "steps_per_s": single,
+                             "compile_s": [single_compile, single_compile_2],
+                             "seconds": single_times + single_times_2},
+            "layouts": rows}
+
+
 def write_results(result: dict) -> None:
     """Replace this benchmark's section of RESULTS.md, keeping the others."""
     lines = [SECTION, "",
@@ -299,9 +395,26 @@ def main(argv=None) -> None:
     parser.add_argument("--arithmetic-n-envs", type=int, default=4096,
                         help="batch of the sub-step's operation count and arithmetic floor")
     parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument("--layouts", nargs="*", default=None,
+                        help="multi-agent layouts to add (no names: all of LAYOUTS)")
+    parser.add_argument("--layouts-only", action="store_true",
+                        help="time the layouts (all unless --layouts names some), nothing else")
+    parser.add_argument("--layout-n-envs", type=int, default=4096)
+    parser.add_argument("--layout-steps", type=int, default=16, help="policy steps per env")
     args = parser.parse_args(argv)
     if min(args.n_envs) < 1 or args.arithmetic_n_envs < 1:
         parser.error("--n-envs must be >= 1")
+    if args.layouts is not None or args.layouts_only:
+        from jaxmerge.layout import LAYOUTS
+
+        names = args.layouts or list(LAYOUTS)
+        layouts = time_layouts(names, args.layout_n_envs, args.layout_steps, args.repeats,
+                               min(args.reference_steps, 100))
+        if not args.no_write:
+            LAYOUT_RAW.write_text(json.dumps(layouts, indent=2))
+            print(f"wrote {LAYOUT_RAW}")
+        if args.layouts_only:
+            return
 
     dtype = str(jnp.asarray(0.0).dtype)
     result = {"date": datetime.date.today().isoformat(), "machine": machine(), "dtype": dtype,
