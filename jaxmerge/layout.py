@@ -428,5 +428,15 @@ DENSE = Layout(
                                 _human("c-d-1", 30.0, 30.0), _human("c-d-1", 100.0, 30.0)),
 )
 
+# 16 vehicles: six receivers 25 m apart along the whole ramp (s = 10-135 m), DENSE's senders
+# and humans. Beyond DENSE's humans, places where a blind sender stays safe are scarce on this
+# road; the extra vehicles are receivers, which a sender never meets while they are held back.
+CROWDED_RAMP = Layout(
+    name="crowded_ramp",
+    receivers=tuple(Start("j-k-0", s, 20.0) for s in (135.0, 110.0, 85.0, 60.0, 35.0, 10.0)),
+    senders=DENSE.senders,
+    humans=DENSE.humans,
+)
+
 LAYOUTS: dict[str, Layout] = {layout.name: layout for layout in
-                              (PAPER, TWO_BY_TWO, ONE_BY_THREE, DENSE)}
+                              (PAPER, TWO_BY_TWO, ONE_BY_THREE, DENSE, CROWDED_RAMP)}

@@ -7,7 +7,8 @@ For each layout in `jaxmerge.layout.LAYOUTS` (`jaxmerge.layout_feasibility`):
     with the receivers held back (SLOWER at every step) over 20 policy steps;
 (b) per senders' case, from the nominal start, how many of `--plans` random joint receiver
     plans end with every receiver on the highway and none crashed.
-Writes JSON (default results/layouts_feasibility.json) and prints a summary per layout.
+Writes JSON (default results/layouts_feasibility.json; the entries of layouts not rerun are
+kept, with their own date) and prints a summary per layout.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def main(argv=None) -> dict:
         crashes = sender_crash_rates(LAYOUTS[name], starts=args.starts)
         merges = receivers_can_merge(LAYOUTS[name], plans=args.plans)
         report["layouts"][name] = {
+            "date": report["date"], "starts": args.starts, "plans": args.plans,
             "vehicles": LAYOUTS[name].num_vehicles, "sender_crash_rate": crashes,
             "max_sender_crash_rate": max(crashes.values()), "receiver_plans": merges,
             "min_plans_merging_crash_free": min(v["merging_crash_free"]
@@ -46,8 +48,14 @@ def main(argv=None) -> dict:
         print(f"{name}: {len(crashes)} cases, max sender crash rate "
               f"{row['max_sender_crash_rate']:.3f}; fewest crash-free all-merge plans in a "
               f"case {row['min_plans_merging_crash_free']}/{args.plans} ({row['seconds']} s)")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=2))
+    out = Path(args.out)
+    if out.exists():
+        previous = json.loads(out.read_text())
+        for name, row in previous.get("layouts", {}).items():
+            if name not in report["layouts"]:
+                report["layouts"][name] = dict(row, date=row.get("date", previous.get("date")))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
     return report
 
 

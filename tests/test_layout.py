@@ -31,7 +31,7 @@ def test_paper_sample_draws_what_scenario_sample_draws(seed):
 
 def test_shipped_layouts_grow():
     counts = [(lay.num_receivers, lay.num_senders, lay.num_vehicles) for lay in LAYOUTS.values()]
-    assert counts == [(1, 1, 6), (2, 2, 8), (3, 1, 12), (3, 2, 13)]
+    assert counts == [(1, 1, 6), (2, 2, 8), (3, 1, 12), (3, 2, 13), (6, 2, 16)]
     for name, layout in LAYOUTS.items():
         assert layout.name == name
         hash(layout)  # static: usable as a jit static argument
