@@ -238,8 +238,9 @@ def _summary(layout_name: str, run: dict) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m parity_tests.multi_agent [--episodes N] [--seed S] [--out FILE]``: the
-    parity figures of every shipped layout (max error per field over N episodes), as JSON."""
+    """``python -m parity_tests.multi_agent [--episodes N] [--seed S] [--layouts ...]
+    [--out FILE]``: the parity figures of the shipped layouts (all by default; max error per
+    field over N episodes), as JSON; entries of layouts not rerun are kept."""
     import argparse
     import json
     import platform
@@ -249,9 +250,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=912_000)
     parser.add_argument("--out", default="benchmarks/parity_layouts.json")
+    parser.add_argument("--layouts", nargs="*", default=list(LAYOUTS))
     args = parser.parse_args(argv)
     started = time.time()
-    result = parity_many({name: args.episodes for name in LAYOUTS}, args.seed)
+    result = parity_many({name: args.episodes for name in args.layouts}, args.seed)
     report = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "machine": platform.platform(), "episodes_per_layout": args.episodes,
               "first_seed": args.seed, "seconds": round(time.time() - started, 1),
@@ -259,6 +261,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     for name, errors in result["errors"].items():
         summaries = result["summaries"][name]
         report["layouts"][name] = {
+            "date": report["date"], "episodes": args.episodes, "first_seed": args.seed,
             "vehicles": LAYOUTS[name].num_vehicles,
             "max_error": {f: max(e[f] for e in errors) for f in CONTINUOUS},
             "discrete_mismatches": {f: sum(e[f] for e in errors) for f in DISCRETE},
@@ -266,6 +269,16 @@ def main(argv: Sequence[str] | None = None) -> None:
             "episodes_with_crash": sum(s["crashes"] > 0 for s in summaries),
             "receivers_merged": sum(s["merged"] for s in summaries),
         }
+    try:
+        with open(args.out) as f:
+            previous = json.load(f)
+    except FileNotFoundError:
+        previous = {}
+    for name, row in previous.get("layouts", {}).items():
+        if name not in report["layouts"]:
+            report["layouts"][name] = dict(row, date=row.get("date", previous.get("date")),
+                                           episodes=row.get("episodes", previous.get(
+                                               "episodes_per_layout")))
     with open(args.out, "w") as f:
         json.dump(report, f, indent=2)
     print(json.dumps(report, indent=2))
