@@ -95,3 +95,24 @@ def test_receiver_on_the_ramp_cannot_change_lane_and_faster_is_masked_at_the_top
     mask = np.asarray(env.avail_actions(state))[0]
     assert not mask[sc.ACTION_ID["LANE_LEFT"]] and not mask[sc.ACTION_ID["LANE_RIGHT"]]
     assert mask[sc.ACTION_ID["FASTER"]] and not mask[sc.ACTION_ID["SLOWER"]]  # at 20 m/s
+
+
+def test_a_layout_without_senders_and_one_with_fixed_intents():
+    from jaxmerge.layout import PAPER, Layout, Sender
+
+    quiet = Layout("quiet", receivers=PAPER.receivers, senders=(), humans=PAPER.humans)
+    env = MultiAgentMerge(quiet)
+    obs, state = env.reset(jax.random.key(0), env.default_params)
+    assert obs.shape == (1, V, OBS_FEATURES) and state.intent.shape == (0,)
+    obs, state, reward, *_ , info = env.transition(state, jnp.array([sc.ACTION_ID["IDLE"]]))
+    assert reward.shape == (1,) and info["sender_reward"].shape == (0,)
+    assert (np.asarray(obs)[..., 5:] == 0).all()
+
+    fixed = Layout("fixed", receivers=PAPER.receivers,
+                   senders=(Sender(*sc.AV2_START, intent="SLOWER", trigger=190.0),),
+                   humans=PAPER.humans)
+    env = MultiAgentMerge(fixed)
+    for seed in range(3):
+        _, state = env.reset(jax.random.key(seed), env.default_params)
+        assert int(state.intent[0]) == sc.INTENT_ID["SLOWER"]
+        assert float(state.trigger_x[0]) == 190.0
