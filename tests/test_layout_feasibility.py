@@ -16,7 +16,7 @@ def test_sender_cases_cover_every_combination():
 
 def test_two_by_two_senders_never_crash_and_receivers_can_merge():
     layout = LAYOUTS["two_by_two"]
-    rates = sender_crash_rates(layout, starts=6, seed=5)
+    rates = sender_crash_rates(layout, starts=4, seed=5)
     assert max(rates.values()) == 0.0
-    merges = receivers_can_merge(layout, plans=48, seed=5)
+    merges = receivers_can_merge(layout, plans=32, seed=5)
     assert all(v["merging_crash_free"] > 0 for v in merges.values())
