@@ -1,13 +1,14 @@
 """`MultiAgentMerge` against highway-env's multi-agent reference, whole episodes in float64.
 
-Default run: two episodes of each shipped layout beyond the paper's (random and scripted
-receivers, seeds the code was not written on) and the paper layout's bitwise equality with
-`IntentMerge`, all in one float64 child process. ``-m slow``: 100 episodes per layout, the
-paper's included. Tolerance: 1e-6 on every continuous field (positions m, headings rad,
-speeds m/s, observations, rewards), exact on the discrete ones (lanes, crash flags, available
-actions, termination flags). The measured errors are ~1e-13 m on positions and ~1e-14 on
-rewards (docs/layouts.md): 1e-6 leaves seven orders of margin and still catches any
-divergence of a discrete event (a lane, a crash), which moves a position by metres.
+Default run: two episodes each of `two_by_two` and `dense` (random and scripted receivers,
+seeds the code was not written on) and the paper layout's bitwise equality with
+`IntentMerge`, all in one float64 child process (its time is mostly compilation, one per
+layout). ``-m slow``: 100 episodes of every shipped layout. Tolerance: 1e-6 on every
+continuous field (positions m, headings rad, speeds m/s, observations, rewards), exact on the
+discrete ones (lanes, crash flags, available actions, termination flags). The measured errors
+over the slow set are at most 4.3e-12 m on positions and 1.2e-13 on rewards
+(docs/layouts.md): 1e-6 leaves six orders of margin and still catches any divergence of a
+discrete event (a lane, a crash), which moves a position by metres.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from jaxmerge.layout import LAYOUTS
 from parity_tests import multi_agent as ma
 
 TOLERANCE = 1e-6
-FAST = {"two_by_two": 2, "one_by_three": 2, "dense": 2}
+FAST = {"two_by_two": 2, "dense": 2}
 FAST_SEED = 731_000
 SLOW_EPISODES = 100
 SLOW_SEED = 912_000
