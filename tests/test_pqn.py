@@ -333,3 +333,29 @@ def test_planner_preset_is_the_pqn_preset_with_demonstrations():
     for name in ("demo_starts", "demo_batch", "demo_weight", "demo_margin"):
         del old[name]  # runs written before the demonstrations
     assert PQNConfig.from_dict(old) == plain
+
+
+def test_run_demonstrations_put_their_scenarios_allowed_rows_first():
+    # The rows each gradient step draws from: the run's scenario (sharing picks its half),
+    # restricted to the intents its env params allow, valid rows first and counted.
+    from jaxmerge import IntentMerge
+    from jaxmerge import scenario as sc
+    from jaxmerge.state import intents_mask
+    from train.demonstrations import scenario_demonstrations
+
+    env = IntentMerge()
+    config = agents.preset("pqn-planner", 64)
+    pair = scenario_demonstrations(config.demo_starts)  # the shipped ones: replayed, not searched
+    trainer = Trainer(config, env, demonstrations=pair)
+    params = env.default_params.replace(sharing=jnp.bool_(True),
+                                        intents=jnp.asarray(intents_mask(["SLOWER"])))
+    rows = trainer._run_demonstrations(trainer.init(jax.random.key(0), params).params,
+                                       params, trainer.hyper)
+    slower = np.asarray(pair.intent[1]) == sc.INTENT_ID["SLOWER"]
+    valid = np.asarray(pair.valid[1])[slower]
+    count = int(rows["count"])
+    assert count == valid.sum() > 0
+    kept = np.asarray(pair.obs[1])[slower][valid]  # (count, obs_dim), in episode order
+    np.testing.assert_array_equal(np.asarray(rows["obs"][:count]), kept)
+    np.testing.assert_array_equal(np.asarray(rows["action"][:count]),
+                                  np.asarray(pair.action[1])[slower][valid])

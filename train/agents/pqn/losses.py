@@ -58,6 +58,22 @@ def q_lambda_targets(reward: jax.Array, terminated: jax.Array, done: jax.Array,
     return jax.lax.stop_gradient(targets)
 
 
+def regression_loss(q: jax.Array, target: jax.Array, kind: str, valid: jax.Array) -> jax.Array:
+    """() mean regression loss of Q(s, a) (B,) on the targets (B,) over the valid rows (B,)
+    bool: "mse" (0.5 (Q - G)^2, PQN's) or "huber" (delta 1)."""
+    if kind == "huber":
+        loss = optax.huber_loss(q, target, delta=1.0)
+    else:
+        loss = 0.5 * jnp.square(q - target)
+    weight = valid.astype(loss.dtype)
+    return jnp.sum(loss * weight) / jnp.maximum(jnp.sum(weight), 1.0)
+
+
+def chosen_q(q_values: jax.Array, action: jax.Array) -> jax.Array:
+    """(B,) Q(s, a) of the actions (B,) int32 taken, from all actions' values (B, A)."""
+    return jnp.take_along_axis(q_values, action[:, None].astype(jnp.int32), axis=-1)[:, 0]
+
+
 def pqn_loss(params, apply_fn, obs: jax.Array, action: jax.Array, target: jax.Array,
              kind: str, valid: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Mean regression loss of Q(s, a) on the targets over the valid rows.
@@ -71,11 +87,5 @@ def pqn_loss(params, apply_fn, obs: jax.Array, action: jax.Array, target: jax.Ar
     Returns:
         () loss and (B,) Q(s, a).
     """
-    q_all = apply_fn(params, obs)
-    q = jnp.take_along_axis(q_all, action[:, None].astype(jnp.int32), axis=-1)[:, 0]
-    if kind == "huber":
-        loss = optax.huber_loss(q, target, delta=1.0)
-    else:
-        loss = 0.5 * jnp.square(q - target)
-    weight = valid.astype(loss.dtype)
-    return jnp.sum(loss * weight) / jnp.maximum(jnp.sum(weight), 1.0), q
+    q = chosen_q(apply_fn(params, obs), action)
+    return regression_loss(q, target, kind, valid), q

@@ -38,7 +38,7 @@ import optax
 
 from jaxmerge import scenario as sc
 from train.agents.pqn.config import MAX_EXPLORATION_DURATION, PQNConfig
-from train.agents.pqn.losses import pqn_loss, q_lambda_targets
+from train.agents.pqn.losses import chosen_q, pqn_loss, q_lambda_targets, regression_loss
 from train.batched import TrainerBase, as_key, constrain_env
 from train.demonstrations import (
     Demonstrations,
@@ -270,10 +270,10 @@ class Trainer(TrainerBase):
                 for k in replay}
 
     def _run_demonstrations(self, params, env_params, hyper: Hyper):
-        """The run's demonstrations as rows {"obs" (R, obs_dim), "action", "target", "valid"
-        (R,)}, R = D x H: its scenario's (with or without sharing) and, where its env params
-        restrict the intents (`EnvParams.intents`), those intents' episodes only; their
-        Q(lambda) targets under the current `params`."""
+        """The run's demonstrations as rows {"obs" (R, obs_dim), "action", "target" (R,)},
+        R = D x H, the valid ones first, and "count" () int32 of those: its scenario's (with or
+        without sharing) and, where its env params restrict the intents (`EnvParams.intents`),
+        those intents' episodes only; their Q(lambda) targets under the current `params`."""
         base = env_params if hasattr(env_params, "sharing") else env_params.env  # a wrapper's
         demos = jax.tree.map(lambda pair: jnp.where(base.sharing, pair[1], pair[0]),
                              self.demonstrations)
@@ -282,24 +282,31 @@ class Trainer(TrainerBase):
             valid = valid & base.intents[demos.intent][:, None]
         targets = demonstration_targets(self.apply, params, demos, hyper.gamma, hyper.lam)
         rows = valid.size
-        return {"obs": demos.obs.reshape(rows, -1), "action": demos.action.reshape(rows),
-                "target": targets.reshape(rows), "valid": valid.reshape(rows)}
+        # Valid rows first (a stable order), so that each gradient step draws its batch as
+        # uniform indices below their count: a categorical draw over all R rows per step
+        # costs R x demo_batch random numbers and was most of the preset's extra time.
+        order = jnp.argsort(~valid.reshape(rows), stable=True)
+        return {"obs": demos.obs.reshape(rows, -1)[order],
+                "action": demos.action.reshape(rows)[order],
+                "target": targets.reshape(rows)[order],
+                "count": jnp.sum(valid, dtype=jnp.int32)}
 
     def _loss(self, params, batch, demos, demo_key, hyper: Hyper):
         """The rollouts' TD loss; with demonstrations, plus `demo_weight` x (their TD loss +
-        the margin loss) on `demo_batch` of their rows drawn from `demo_key`."""
+        the margin loss) on `demo_batch` of their valid rows drawn uniformly from `demo_key`
+        (none where the run has none: an intent restriction can leave it without any)."""
         c = self.config
         loss, q = pqn_loss(params, self.network.apply, batch["obs"], batch["action"],
                            batch["target"], c.loss, batch["valid"])
         if demos is None:
             return loss, q
-        rows = jax.random.categorical(demo_key, jnp.where(demos["valid"], 0.0, -jnp.inf),
-                                      shape=(c.demo_batch,))
-        d = jax.tree.map(lambda x: x[rows], demos)
-        demo_td, _ = pqn_loss(params, self.network.apply, d["obs"], d["action"], d["target"],
-                              c.loss, d["valid"])
-        margin = margin_loss(self.apply(params, d["obs"]), d["action"], hyper.demo_margin,
-                             d["valid"])
+        count = demos["count"]
+        rows = jax.random.randint(demo_key, (c.demo_batch,), 0, jnp.maximum(count, 1))
+        obs, action, target = demos["obs"][rows], demos["action"][rows], demos["target"][rows]
+        valid = jnp.broadcast_to(count > 0, rows.shape)
+        q_values = self.apply(params, obs)  # one forward pass for both losses
+        demo_td = regression_loss(chosen_q(q_values, action), target, c.loss, valid)
+        margin = margin_loss(q_values, action, hyper.demo_margin, valid)
         return loss + hyper.demo_weight * (demo_td + margin), q
 
     def _update(self, state: PQNState, t: jax.Array, hyper: Hyper, demos=None):
