@@ -418,11 +418,14 @@ class MultiAgentMerge:
 
     def step(self, key, state: MultiAgentState, actions, params: EnvParams):
         """One policy step with auto-reset where the episode ends (terminated or truncated).
-        `info` adds `final_obs`, `done` (the episode's) and the finished episode's totals."""
+        `info` adds `final_obs` and `final_avail_actions` (K, 5) (the observation and action
+        masks of the state the step reached, before any reset: what a truncated episode
+        bootstraps from), `done` (the episode's) and the finished episode's totals."""
         obs, next_state, reward, terminated, truncated, info = self.transition(state, actions)
         reset_obs, reset_state = self.reset(key, params)
         done = info["episode_terminated"] | info["episode_truncated"]
-        info = dict(info, final_obs=obs, done=done, episode_return=next_state.episode_return,
+        info = dict(info, final_obs=obs, final_avail_actions=self.avail_actions(next_state),
+                    done=done, episode_return=next_state.episode_return,
                     episode_sender_return=next_state.sender_return,
                     episode_length=next_state.step_count,
                     episode_crashed=next_state.vehicles.crashed[:self.num_agents],
