@@ -16,6 +16,11 @@ Beside them, `intent_choice/`: the sender (AV 2) choosing its intent, a contextu
 learned jointly with a PQN receiver (`IntentChoiceConfig`, algorithm "intent_choice"; not a
 receiver preset: its env is `train.agents.intent_choice.env.IntentChoice`, its CLI
 `python -m train.intent_choice`).
+
+And `mapqn/`: the multi-agent PQN for the layouts' K receivers (`MAPQNConfig`, algorithm
+"mapqn", a `PQNConfig` with the layout, the mixer and the agent id; its env is
+`jaxmerge.multi_agent.MultiAgentMerge`); its preset `mapqn` is in `MULTI_AGENT_PRESETS`, not
+in `PRESETS` (the single-agent scenario's receivers); docs/multi_agent_learning.md.
 """
 
 from __future__ import annotations
@@ -25,24 +30,32 @@ from typing import Any
 from train.agents.dqn import config as dqn_config
 from train.agents.dqn.config import DQNConfig
 from train.agents.intent_choice.config import IntentChoiceConfig
+from train.agents.mapqn import config as mapqn_config
+from train.agents.mapqn.config import MAPQNConfig
 from train.agents.pqn import config as pqn_config
 from train.agents.pqn.config import PQNConfig
 
 PRESETS = ("pqn", "pqn-planner", "fast", "paper")
+MULTI_AGENT_PRESETS = ("mapqn",)
 DEFAULT_PRESET = "pqn-planner"  # of `python -m train.dqn` and `python -m train.reproduce`
-ALGORITHMS = {"pqn": PQNConfig, "dqn": DQNConfig, "intent_choice": IntentChoiceConfig}
-AgentConfig = DQNConfig | PQNConfig | IntentChoiceConfig
+ALGORITHMS = {"pqn": PQNConfig, "dqn": DQNConfig, "intent_choice": IntentChoiceConfig,
+              "mapqn": MAPQNConfig}
+AgentConfig = DQNConfig | PQNConfig | IntentChoiceConfig | MAPQNConfig
 
 
 def preset(name: str, n_envs: int | None = None) -> AgentConfig:
-    """A preset by name (`PRESETS`) at `n_envs` envs per run (default: the preset's)."""
+    """A preset by name (`PRESETS`, `MULTI_AGENT_PRESETS`) at `n_envs` envs per run (default:
+    the preset's)."""
     if name == "pqn":
         return pqn_config.pqn() if n_envs is None else pqn_config.pqn(n_envs)
     if name == "pqn-planner":
         return pqn_config.pqn_planner() if n_envs is None else pqn_config.pqn_planner(n_envs)
     if name in dqn_config.PRESETS:
         return dqn_config.preset(name, n_envs)
-    raise ValueError(f"unknown preset {name!r}; choose one of {PRESETS}")
+    if name == "mapqn":
+        return mapqn_config.mapqn() if n_envs is None else mapqn_config.mapqn(n_envs)
+    raise ValueError(f"unknown preset {name!r}; choose one of "
+                     f"{PRESETS + MULTI_AGENT_PRESETS}")
 
 
 def with_total_steps(config: AgentConfig, total_steps: int) -> AgentConfig:
@@ -65,7 +78,9 @@ def config_from_dict(data: dict[str, Any]) -> AgentConfig:
 
 def make_trainer(config: AgentConfig, env=None, env_params=None, mesh=None):
     """The learner's `Trainer` for this config."""
-    if isinstance(config, PQNConfig):
+    if isinstance(config, MAPQNConfig):  # before PQNConfig: it is one
+        from train.agents.mapqn.train import Trainer
+    elif isinstance(config, PQNConfig):
         from train.agents.pqn.train import Trainer
     elif isinstance(config, IntentChoiceConfig):
         from train.agents.intent_choice.train import Trainer

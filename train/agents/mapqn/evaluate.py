@@ -1,0 +1,129 @@
+"""Greedy evaluation of a multi-agent receiver policy on every senders' case of its layout.
+
+A layout's *cases* are the combinations of its senders' (intent, trigger) choices
+(`jaxmerge.layout_feasibility.sender_cases`: 10 on `paper` and `one_by_three`, 20 on
+`two_by_two`, ...). Per case, one episode from the nominal start (no jitter) and
+`num_starts` from jittered starts (`MultiAgentMerge.jittered_start`, the same starts for
+every run), each with the case's intents and triggers fixed, greedy over the available
+actions, receivers IDLE once inactive (as in training), `MAX_EPISODE_STEPS` steps at most.
+
+Per episode and receiver: "return" (its rewards summed while active: up to and including
+its own terminal step or the episode's end), "length" (its active steps), "crashed" (it
+crashed), "merged" (merge success: it ended, at its last active step, on a highway lane,
+lane 0 or 1 of a-b, b-c or c-d, without crashing); per episode: "any_crash" (any vehicle,
+receiver, sender or human, crashed during the episode) and "team_return" (the receivers'
+returns summed).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmerge import scenario as sc
+from jaxmerge.layout_feasibility import case_label, sender_cases
+
+EVAL_SEED = 20230
+_HIGHWAY = np.isin(np.arange(sc.NUM_LANES), sc.HIGHWAY_LANE_IDS)
+PER_RECEIVER = ("return", "length", "crashed", "merged")
+PER_EPISODE = ("any_crash", "team_return")
+
+
+def layout_cases(layout) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The layout's cases: labels ("INTENT@trigger+..."), (C, M) int32 intent ids and (C, M)
+    trigger x (m; inf for IDLE)."""
+    cases = sender_cases(layout)
+    m = layout.num_senders
+    intents = np.array([[sc.INTENT_ID[name] for name, _ in case] for case in cases],
+                       np.int32).reshape(len(cases), m)
+    triggers = np.array([[sc.NO_TRIGGER if t is None else t for _, t in case]
+                         for case in cases]).reshape(len(cases), m)
+    return [case_label(case) for case in cases], intents, triggers
+
+
+def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_STEPS):
+    """One greedy episode of the K receivers from (obs (K, V, F), state), without reset
+    (unbatched; vmap it). Returns the module docstring's figures: (K,) per receiver, ()
+    per episode."""
+    env, k = trainer.env, trainer.num_agents
+
+    def body(carry, _):
+        obs, state, active, totals = carry
+        action = jnp.where(active, trainer.greedy_policy(params, obs, env.avail_actions(state)),
+                           sc.ACTION_ID["IDLE"])
+        obs, state, reward, terminated, truncated, info = env.transition(state, action)
+        episode_alive = jnp.any(active)
+        on_highway = jnp.asarray(_HIGHWAY)[state.vehicles.lane[:k]]
+        totals = {
+            "return": totals["return"] + jnp.where(active, reward, 0.0),
+            "length": totals["length"] + active.astype(jnp.int32),
+            "crashed": totals["crashed"] | (active & info["crashed"]),
+            "merged": jnp.where(active, on_highway & ~info["crashed"], totals["merged"]),
+            "any_crash": totals["any_crash"] | (episode_alive
+                                                & jnp.any(state.vehicles.crashed)),
+        }
+        active = active & ~(terminated | truncated)
+        return (obs, state, active, totals), None
+
+    totals = {"return": jnp.zeros((k,), jnp.float32), "length": jnp.zeros((k,), jnp.int32),
+              "crashed": jnp.zeros((k,), bool), "merged": jnp.zeros((k,), bool),
+              "any_crash": jnp.asarray(False)}
+    (_, _, _, totals), _ = jax.lax.scan(body, (obs, state, jnp.ones((k,), bool), totals),
+                                        None, length=max_steps)
+    return {**totals, "team_return": jnp.sum(totals["return"])}
+
+
+class MultiAgentEvaluator:
+    """The greedy episodes of R runs in one compiled call.
+
+    Args:
+        trainer: the runs' `train.agents.mapqn.train.Trainer` (its env, network, inputs).
+        num_starts: jittered starts per case (0: the nominal starts only).
+        seed: seed of the jittered starts (apart from training's).
+    """
+
+    def __init__(self, trainer, num_starts: int = 16, seed: int = EVAL_SEED):
+        self.trainer, self.num_starts = trainer, num_starts
+        env = trainer.env
+        self.labels, intents, triggers = layout_cases(env.layout)
+        c, n = len(self.labels), num_starts
+        # Episode order: the C nominal starts, then C x n jittered ones (case-major).
+        case = np.concatenate([np.arange(c), np.repeat(np.arange(c), n)])
+        jitter = jnp.asarray(np.concatenate([np.zeros(c, bool), np.ones(c * n, bool)]))
+        keys = jax.random.split(jax.random.key(seed), case.shape[0])
+        intents, triggers = jnp.asarray(intents[case]), jnp.asarray(triggers[case])
+
+        def one_run(params, env_params):
+            count = case.shape[0]
+            per_episode = jax.tree.map(lambda x: jnp.broadcast_to(x, (count, *jnp.shape(x))),
+                                       env_params).replace(jitter=jitter)
+            obs, states = jax.vmap(env.jittered_start)(keys, intents, triggers, per_episode)
+            return jax.vmap(greedy_episode, in_axes=(None, None, 0, 0))(trainer, params, obs,
+                                                                         states)
+
+        self._run = jax.jit(jax.vmap(one_run))
+
+    def __call__(self, params, env_params) -> tuple[dict, dict | None]:
+        """Params and env params with leaves (R, ...). Returns (nominal, jittered): {name:
+        (R, C, K) per receiver, (R, C) per episode} from the nominal starts, and the same
+        with a (num_starts,) axis after C from the jittered ones (None if num_starts is 0)."""
+        episodes = {k: np.asarray(v) for k, v in self._run(params, env_params).items()}
+        c, n = len(self.labels), self.num_starts
+        nominal = {k: v[:, :c] for k, v in episodes.items()}
+        if n == 0:
+            return nominal, None
+        jittered = {k: v[:, c:].reshape(v.shape[0], c, n, *v.shape[2:])
+                    for k, v in episodes.items()}
+        return nominal, jittered
+
+
+def summarise(episodes: dict) -> dict[str, float]:
+    """Means over every run, case, start and receiver (or episode): "return" (a receiver's),
+    "team_return", "crash_rate" (a receiver's), "any_crash_rate" (an episode's),
+    "merge_rate" (a receiver's merge success)."""
+    return {"return": float(np.mean(episodes["return"])),
+            "team_return": float(np.mean(episodes["team_return"])),
+            "crash_rate": float(np.mean(episodes["crashed"])),
+            "any_crash_rate": float(np.mean(episodes["any_crash"])),
+            "merge_rate": float(np.mean(episodes["merged"]))}
