@@ -106,11 +106,12 @@ def hand_made_rollout(seed: int, steps: int = 7, envs: int = 3, k: int = 3):
                 next_value=next_value)
 
 
-def vdn_targets_by_loop(r, gamma, lam):
+def vdn_targets_by_loop(r, gamma, lam, next_greedy=None):
     """The team's Q(lambda) return from its definition, per env: team reward = the active
     receivers' rewards summed, team value of the next state = the continuing receivers' values
     summed; a termination of the episode stops the bootstrap, its truncation or the
-    rollout's end bootstraps fully, otherwise the lambda-mixture with the later return."""
+    rollout's end (or, Watkins's, any receiver's exploratory next action) bootstraps fully,
+    otherwise the lambda-mixture with the later return."""
     steps, envs, k = r["reward"].shape
     out = np.zeros((steps, envs))
     for e in range(envs):
@@ -118,9 +119,10 @@ def vdn_targets_by_loop(r, gamma, lam):
         for t in reversed(range(steps)):
             reward = sum(r["reward"][t, e, i] for i in range(k) if r["active"][t, e, i])
             value = sum(r["next_value"][t, e, i] for i in range(k) if r["continuing"][t, e, i])
+            cut = next_greedy is not None and not all(next_greedy[t, e])
             if r["episode_terminated"][t, e]:
                 g = reward
-            elif r["episode_done"][t, e] or t == steps - 1:
+            elif r["episode_done"][t, e] or t == steps - 1 or cut:
                 g = reward + gamma * value
             else:
                 g = reward + gamma * ((1 - lam) * value + lam * later)
@@ -128,27 +130,32 @@ def vdn_targets_by_loop(r, gamma, lam):
     return out
 
 
-@pytest.mark.parametrize("lam", [0.0, 0.7, 1.0])
-def test_targets_follow_their_definitions(lam):
+@pytest.mark.parametrize("lam, trace", [(0.0, "peng"), (0.7, "peng"), (1.0, "peng"),
+                                        (0.7, "watkins")])
+def test_targets_follow_their_definitions(lam, trace):
     r = hand_made_rollout(int(lam * 10))
     assert r["episode_done"].any() and (~r["active"]).any()  # the cases are exercised
     args = {name: jnp.asarray(v) for name, v in r.items()}
     gamma = 0.9
+    next_greedy = None
+    if trace == "watkins":
+        next_greedy = np.random.default_rng(9).random(r["reward"].shape) < 0.8
 
     def targets(mixer):
-        return np.asarray(mixed_targets(mixer, args["reward"], args["terminated"],
-                                        args["truncated"], args["active"], args["continuing"],
-                                        args["episode_terminated"], args["episode_done"],
-                                        args["next_value"], jnp.float32(gamma),
-                                        jnp.float32(lam)))
+        return np.asarray(mixed_targets(
+            mixer, args["reward"], args["terminated"], args["truncated"], args["active"],
+            args["continuing"], args["episode_terminated"], args["episode_done"],
+            args["next_value"], jnp.float32(gamma), jnp.float32(lam),
+            None if next_greedy is None else jnp.asarray(next_greedy)))
 
     independent = targets("independent")
     for i in range(r["reward"].shape[-1]):  # receiver i alone: PQN's single-agent return
         want = lambda_returns_by_loop(r["reward"][..., i], r["terminated"][..., i],
                                       r["truncated"][..., i], r["next_value"][..., i],
-                                      gamma, lam)
+                                      gamma, lam,
+                                      None if next_greedy is None else next_greedy[..., i])
         np.testing.assert_allclose(independent[..., i], want, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(targets("vdn"), vdn_targets_by_loop(r, gamma, lam),
+    np.testing.assert_allclose(targets("vdn"), vdn_targets_by_loop(r, gamma, lam, next_greedy),
                                rtol=1e-5, atol=1e-5)
 
 

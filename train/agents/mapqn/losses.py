@@ -61,8 +61,8 @@ def mixed_targets(mixer: str, reward: jax.Array, terminated: jax.Array, truncate
             (a finished episode's last state, not the reset's).
         gamma, lam: () discount and trace parameter.
         next_greedy: None (Peng's Q(lambda)), or (T, N, K) bool: receiver k's action at
-            step t + 1 was its greedy one (Watkins's: the trace is cut after exploration;
-            for "vdn" after any active receiver's).
+            step t + 1 was its greedy one, or k was inactive then (Watkins's: the trace is
+            cut after exploration; for "vdn" after any receiver's).
 
     Returns:
         (T, N, K) per-receiver targets ("independent") or (T, N) team targets ("vdn").
@@ -71,7 +71,7 @@ def mixed_targets(mixer: str, reward: jax.Array, terminated: jax.Array, truncate
         return q_lambda_targets(reward, terminated, terminated | truncated, next_value, gamma,
                                 lam, next_greedy)
     if mixer == "vdn":
-        joint_greedy = None if next_greedy is None else jnp.all(next_greedy | ~active, axis=-1)
+        joint_greedy = None if next_greedy is None else jnp.all(next_greedy, axis=-1)
         return q_lambda_targets(team_sum(reward, active), episode_terminated, episode_done,
                                 team_sum(next_value, continuing), gamma, lam, joint_greedy)
     raise ValueError(f"unknown mixer {mixer!r}")

@@ -233,7 +233,8 @@ class Trainer(pqn_train.Trainer):
         next_value = masked_max(self.apply(params, rollout["after"]), rollout["after_avail"])
         next_greedy = None
         if self.config.trace == "watkins":  # was each receiver's next action its greedy one?
-            next_greedy = jnp.concatenate([rollout["greedy"][1:], rollout["greedy"][-1:]])
+            greedy = rollout["greedy"] | ~rollout["active"]  # an inactive one explores nothing
+            next_greedy = jnp.concatenate([greedy[1:], greedy[-1:]])
         return mixed_targets(self.config.mixer, rollout["reward"], rollout["terminated"],
                              rollout["truncated"], rollout["active"], rollout["continuing"],
                              rollout["episode_terminated"], rollout["done"], next_value,
