@@ -7,6 +7,8 @@ depend on the env: one compiled `two_by_two` run keeps the file's time down)."""
 
 from __future__ import annotations
 
+import json
+
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -15,12 +17,13 @@ import pytest
 from test_pqn import lambda_returns_by_loop, leaves_equal, run_slice
 
 from jaxmerge import scenario as sc
-from train import agents
+from train import agents, dqn
 from train.agents.mapqn.config import MAPQNConfig
 from train.agents.mapqn.evaluate import MultiAgentEvaluator, summarise
 from train.agents.mapqn.losses import mixed_loss, mixed_targets
 from train.agents.mapqn.train import Trainer, make_train
 from train.batched import stack_trees
+from train.checkpoint import load_checkpoint
 
 TINY = MAPQNConfig(layout="two_by_two", hidden_sizes=(32, 32), n_envs=16, rollout_steps=4,
                    num_iterations=3, epochs=1, minibatches=2, replay_rollouts=2)
@@ -351,3 +354,30 @@ def test_preset_registry_and_round_trip():
     assert agents.config_from_dict(TINY.to_dict()) == TINY
     assert type(agents.make_trainer(TINY)) is Trainer
     assert agents.with_total_steps(config, 1000).num_iterations == 1
+
+
+# ------------------------------------------------------------------ the CLI
+@pytest.mark.parametrize("argv, message", [
+    (["--layout", "nowhere"], "is not a layout; choose one of paper, two_by_two"),
+    (["--layout", "two_by_two", "--preset", "fast"], "drop --preset"),
+])
+def test_cli_rejects_an_unknown_layout_in_one_line(argv, message, capsys, tmp_path):
+    assert dqn.main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+
+
+def test_cli_trains_and_evaluates_a_layout(tmp_path):
+    out = tmp_path / "run"
+    assert dqn.main(["--layout", "two_by_two", "--mixer", "vdn", "--n-envs", "8",
+                     "--total-steps", "64", "--seeds", "1", "--sharing", "on",
+                     "--eval-starts", "0", "--no-compile-cache", "--progress-reports", "1",
+                     "--out", str(out)]) == 0
+    config = json.loads((out / "config.json").read_text())["learner"]
+    assert (config["algorithm"], config["layout"], config["mixer"]) == ("mapqn", "two_by_two",
+                                                                       "vdn")
+    evaluation = json.loads((out / "eval.json").read_text())
+    assert len(evaluation["cases"]) == 40 and list(evaluation["summary"]) == ["sharing"]
+    assert set(evaluation["summary"]["sharing"]) == {"nominal"}
+    checkpoint = load_checkpoint(out / "checkpoint.msgpack")
+    assert isinstance(checkpoint.config, MAPQNConfig) and checkpoint.obs_dim == 5 * 10 + 2

@@ -73,6 +73,12 @@ class TrainerBase:
                                       config.layer_norm)
         self.hyper = self.Hyper.of(config)
 
+    @property
+    def input_dim(self) -> int:
+        """Features of the Q-network's input (the env's `obs_dim`; a learner that builds its
+        inputs from the observations says its own)."""
+        return self.env.obs_dim
+
     def apply(self, params, obs: jax.Array) -> jax.Array:
         """Q-values (..., num_actions) of obs (..., obs_dim)."""
         return self.network.apply(params, obs)

@@ -4,11 +4,18 @@
     python -m train.dqn --seeds 20 --n-envs 4096      # 20 seeds x 2 scenarios in one program
     python -m train.dqn --preset fast --n-envs 16     # the SB3-shaped DQN
     python -m train.dqn --preset paper --seeds 5      # the paper's SB3 DQN, exactly
+    python -m train.dqn --layout two_by_two --seeds 2 # the multi-agent PQN on a layout
     python -m train.dqn --help
 
 Every run (a seed in a scenario) is trained by the same jitted, vmapped scan (the learner's
 `train.agents.<algorithm>.train`); with several devices, runs and envs are sharded over them
 (`train.sharding`). See `train.experiment` for the files written to `--out`.
+
+`--layout` other than `paper` (the default: the paper's single receiver) trains a layout's
+receivers with the multi-agent PQN (`train.agents.mapqn`, its `mapqn` preset, `--mixer`) on
+`jaxmerge.multi_agent.MultiAgentMerge`; its eval.json is `train.agents.mapqn.evaluate.
+evaluate_runs`' (greedy episodes per senders' case, `--eval-starts` jittered starts each;
+there is no highway-env cross-check). docs/multi_agent_learning.md.
 """
 
 from __future__ import annotations
@@ -18,15 +25,23 @@ import sys
 import time
 from pathlib import Path
 
+from jaxmerge.layout import LAYOUTS
 from train import agents, compile_cache
 from train.agents.dqn import config as dqn_presets
+from train.agents.mapqn import config as mapqn_presets
 from train.agents.pqn import config as pqn_presets
 from train.evaluation import EvalConfig
-from train.experiment import ExperimentConfig, run_experiment
+from train.experiment import (
+    ExperimentConfig,
+    _write_json,
+    default_run_params,
+    run_experiment,
+)
 
 __all__ = ["build_parser", "main", "parse_seeds", "check_writable"]
 
 SHARING_CHOICES = {"on": (True,), "off": (False,), "both": (True, False)}
+SINGLE_AGENT_LAYOUT = "paper"
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -127,6 +142,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_arguments(parser, seeds_default="1")
     parser.add_argument("--sharing", choices=sorted(SHARING_CHOICES), default="both",
                         help="train with intent sharing on, off, or both scenarios")
+    parser.add_argument("--layout", default=SINGLE_AGENT_LAYOUT,
+                        help="the scenario: 'paper' (the paper's receiver, the learner of "
+                             "--preset) or another layout of jaxmerge.layout.LAYOUTS ("
+                             + ", ".join(name for name in LAYOUTS if name != SINGLE_AGENT_LAYOUT)
+                             + "), whose receivers the multi-agent PQN trains (its "
+                             f"'mapqn' preset, {mapqn_presets.MAPQN_N_ENVS} envs per run)")
+    parser.add_argument("--mixer", choices=mapqn_presets.MIXERS, default="independent",
+                        help="with --layout: the multi-agent PQN's targets, per receiver "
+                             "('independent') or VDN's team target ('vdn')")
     parser.add_argument("--out", type=Path, default=None,
                         help="output folder (default: runs/<preset>-<time>)")
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation")
@@ -142,8 +166,26 @@ def _non_negative(text: str) -> int:
     return value
 
 
+def multi_agent(args: argparse.Namespace) -> bool:
+    """Whether the arguments select the multi-agent learner (a layout other than 'paper');
+    a one-line `ValueError` for an unknown layout, or a single-agent preset with a layout."""
+    if args.layout not in LAYOUTS:
+        raise ValueError(f"--layout {args.layout!r} is not a layout; choose one of "
+                         f"{', '.join(LAYOUTS)}")
+    if args.layout == SINGLE_AGENT_LAYOUT:
+        return False
+    if args.preset != agents.DEFAULT_PRESET:
+        raise ValueError(f"--preset {args.preset} trains the paper's single receiver; "
+                         f"--layout {args.layout} uses the multi-agent PQN (drop --preset)")
+    return True
+
+
 def config_from_args(args: argparse.Namespace) -> agents.AgentConfig:
-    config = agents.preset(args.preset, args.n_envs)
+    if multi_agent(args):
+        n_envs = mapqn_presets.MAPQN_N_ENVS if args.n_envs is None else args.n_envs
+        config = mapqn_presets.mapqn(n_envs, args.layout, args.mixer)
+    else:
+        config = agents.preset(args.preset, args.n_envs)
     if args.total_steps is not None:
         config = agents.with_total_steps(config, args.total_steps)
     return config
@@ -164,9 +206,10 @@ def setup_compile_cache(args: argparse.Namespace, log=print) -> None:
 def experiment_from_args(args: argparse.Namespace) -> ExperimentConfig:
     config = config_from_args(args)
     out = args.out or Path("runs") / f"{config.preset}-{time.strftime('%Y%m%d-%H%M%S')}"
-    evaluation = None if args.no_eval else EvalConfig(num_starts=args.eval_starts,
-                                                      reference=not args.no_reference,
-                                                      reference_seeds=args.reference_seeds)
+    # The multi-agent learner's evaluation is its own (`evaluate_multi_agent`), after training.
+    evaluation = None if args.no_eval or multi_agent(args) else EvalConfig(
+        num_starts=args.eval_starts, reference=not args.no_reference,
+        reference_seeds=args.reference_seeds)
     return ExperimentConfig(learner=config, seeds=args.seeds, sharing=SHARING_CHOICES[args.sharing],
                             out=out, evaluation=evaluation,
                             progress_reports=args.progress_reports)
@@ -180,9 +223,33 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    setup_compile_cache(args, log=lambda line: print(line, flush=True))
-    result = run_experiment(experiment, log=lambda line: print(line, flush=True))
+    log = lambda line: print(line, flush=True)  # noqa: E731
+    setup_compile_cache(args, log=log)
+    if not multi_agent(args):
+        result = run_experiment(experiment, log=log)
+        return 0 if result.status == "complete" else 130
+    from jaxmerge.multi_agent import MultiAgentMerge
+
+    env = MultiAgentMerge(LAYOUTS[args.layout])
+    result = run_experiment(experiment, env=env, log=log)
+    if result.params is not None and not args.no_eval:
+        evaluate_multi_agent(experiment, env, result, args.eval_starts, log)
     return 0 if result.status == "complete" else 130
+
+
+def evaluate_multi_agent(experiment: ExperimentConfig, env, result, num_starts: int,
+                         log) -> None:
+    """The multi-agent runs' greedy evaluation, written to eval.json and summarised."""
+    from train.agents.mapqn.evaluate import evaluate_runs, format_summary
+    from train.agents.mapqn.train import Trainer
+    from train.batched import stack_trees
+
+    trainer = Trainer(experiment.learner, env)
+    env_params = stack_trees([default_run_params(env, run) for run in result.runs])
+    log(f"evaluating the greedy policies ({num_starts} jittered starts per case) ...")
+    evaluation = evaluate_runs(trainer, result.params, env_params, result.runs, num_starts)
+    _write_json(experiment.out / "eval.json", evaluation)
+    log(format_summary(evaluation))
 
 
 if __name__ == "__main__":

@@ -459,7 +459,7 @@ def run_experiment(exp: ExperimentConfig, env=None,
             title=f"{c.algorithm.upper()} ({c.preset} preset), {num_runs} runs")
     if finished:
         params = jax.device_get(state.result_params)
-        save_checkpoint(out / "checkpoint.msgpack", c, params, runs, env.obs_dim,
+        save_checkpoint(out / "checkpoint.msgpack", c, params, runs, trainer.input_dim,
                         env.num_actions, extra={"iterations_done": done_iterations,
                                                 "status": status})
         log(f"wrote {out / 'checkpoint.msgpack'}, metrics.csv, learning_curves.png")

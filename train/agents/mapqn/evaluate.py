@@ -127,3 +127,42 @@ def summarise(episodes: dict) -> dict[str, float]:
             "crash_rate": float(np.mean(episodes["crashed"])),
             "any_crash_rate": float(np.mean(episodes["any_crash"])),
             "merge_rate": float(np.mean(episodes["merged"]))}
+
+
+def evaluate_runs(trainer, params, env_params, runs, num_starts: int = 16,
+                  seed: int = EVAL_SEED) -> dict:
+    """The greedy evaluation of R runs as a JSON-ready dict (`python -m train.dqn --layout`'s
+    eval.json): the layout, the case labels, per run (its dict from `ExperimentConfig.runs`)
+    its `summarise` of the nominal and the jittered episodes, and per scenario ("sharing",
+    "no sharing") the summaries over its runs, overall and per case."""
+    evaluator = MultiAgentEvaluator(trainer, num_starts, seed)
+    nominal, jittered = evaluator(params, env_params)
+    starts = {"nominal": nominal} if jittered is None else {"nominal": nominal,
+                                                            "jittered": jittered}
+    out = {"layout": trainer.config.layout, "cases": evaluator.labels,
+           "num_starts": num_starts, "seed": seed, "runs": [], "summary": {}}
+    for r, run in enumerate(runs):
+        out["runs"].append({**run, **{name: summarise({k: v[r] for k, v in episodes.items()})
+                                      for name, episodes in starts.items()}})
+    for sharing in dict.fromkeys(run["sharing"] for run in runs):
+        mask = np.array([run["sharing"] == sharing for run in runs])
+        out["summary"]["sharing" if sharing else "no sharing"] = {
+            name: {"all": summarise({k: v[mask] for k, v in episodes.items()}),
+                   "per_case": {label: summarise({k: v[mask][:, c] for k, v in episodes.items()})
+                                for c, label in enumerate(out["cases"])}}
+            for name, episodes in starts.items()}
+    return out
+
+
+def format_summary(evaluation: dict) -> str:
+    """One line per scenario and kind of start: the `summarise` figures over its runs."""
+    lines = [f"greedy evaluation on {evaluation['layout']} ({len(evaluation['cases'])} cases, "
+             f"{evaluation['num_starts']} jittered starts each):"]
+    for scenario, kinds in evaluation["summary"].items():
+        for kind, figures in kinds.items():
+            f = figures["all"]
+            lines.append(f"  {scenario:<10} {kind:<8} return per receiver {f['return']:6.3f}, "
+                         f"merged {100 * f['merge_rate']:5.1f} %, receiver crash "
+                         f"{100 * f['crash_rate']:5.1f} %, any crash "
+                         f"{100 * f['any_crash_rate']:5.1f} %")
+    return "\n".join(lines)

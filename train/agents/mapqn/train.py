@@ -97,7 +97,12 @@ class Trainer(pqn_train.Trainer):
         env = MultiAgentMerge(LAYOUTS[config.layout]) if env is None else env
         super().__init__(config, env, env_params, mesh)
         self.num_agents = env.num_agents
-        self.obs_dim = int(np.prod(env.obs_shape)) + (self.num_agents if config.agent_id else 0)
+
+    @property
+    def input_dim(self) -> int:
+        """D: a receiver's flattened observation (V * F) and, with `agent_id`, K more."""
+        return int(np.prod(self.env.obs_shape)) + (self.num_agents if self.config.agent_id
+                                                   else 0)
 
     # ------------------------------------------------------------------ policy
     def features(self, obs: jax.Array) -> jax.Array:
@@ -140,7 +145,7 @@ class Trainer(pqn_train.Trainer):
         c = self.config
         env_params = self.env_params if env_params is None else env_params
         init_key, explore_key, shuffle_key, env_key = jax.random.split(as_key(key), 4)
-        params = init_params(self.network, init_key, self.obs_dim)
+        params = init_params(self.network, init_key, self.input_dim)
         reset_key, env_key = jax.random.split(env_key)
         obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
             jax.random.split(reset_key, c.n_envs), env_params)
@@ -159,7 +164,7 @@ class Trainer(pqn_train.Trainer):
         c, k = self.config, self.num_agents
         size = c.replay_rollouts * c.rollout_steps * c.n_envs
         target_shape = (size, k) if c.mixer == "independent" else (size,)
-        return {"obs": jnp.zeros((size, k, self.obs_dim), jnp.float32),
+        return {"obs": jnp.zeros((size, k, self.input_dim), jnp.float32),
                 "action": jnp.zeros((size, k), jnp.int32),
                 "active": jnp.zeros((size, k), bool),
                 "target": jnp.zeros(target_shape, jnp.float32)}
