@@ -20,9 +20,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import optax
 
-from train.agents.pqn.losses import pqn_loss, q_lambda_targets
+from train.agents.pqn.losses import chosen_q, pqn_loss, q_lambda_targets, regression_loss
 
 
 def masked_q(q: jax.Array, avail: jax.Array) -> jax.Array:
@@ -92,13 +91,9 @@ def mixed_loss(params, apply_fn, obs: jax.Array, action: jax.Array, active: jax.
         () loss and the regressed values: (B * K,) Q_k(o, a) or (B,) Q_tot.
     """
     b, k, d = obs.shape
+    rows = obs.reshape(b * k, d), action.reshape(b * k)
     if mixer == "independent":
-        return pqn_loss(params, apply_fn, obs.reshape(b * k, d), action.reshape(b * k),
-                        target.reshape(b * k), kind, active.reshape(b * k))
-    q = jnp.take_along_axis(apply_fn(params, obs), action[..., None].astype(jnp.int32),
-                            axis=-1)[..., 0]
-    q_tot = team_sum(q, active)
-    loss = (optax.huber_loss(q_tot, target, delta=1.0) if kind == "huber"
-            else 0.5 * jnp.square(q_tot - target))
-    weight = jnp.any(active, axis=-1).astype(loss.dtype)
-    return jnp.sum(loss * weight) / jnp.maximum(jnp.sum(weight), 1.0), q_tot
+        return pqn_loss(params, apply_fn, *rows, target.reshape(b * k), kind,
+                        active.reshape(b * k))
+    q_tot = team_sum(chosen_q(apply_fn(params, rows[0]), rows[1]).reshape(b, k), active)
+    return regression_loss(q_tot, target, kind, jnp.any(active, axis=-1)), q_tot
