@@ -93,7 +93,7 @@ def make_trainer(config: AgentConfig, env=None, env_params=None, mesh=None):
 
 def hyper_of(config: AgentConfig):
     """The config's traced hyperparameters (the compiled loop's `hyper` argument)."""
-    if isinstance(config, PQNConfig):
+    if isinstance(config, PQNConfig):  # a MAPQNConfig too: the multi-agent PQN uses PQN's
         from train.agents.pqn.train import Hyper
     elif isinstance(config, IntentChoiceConfig):
         from train.agents.intent_choice.train import Hyper
