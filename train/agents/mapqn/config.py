@@ -81,8 +81,8 @@ def mapqn(n_envs: int = MAPQN_N_ENVS, layout: str = DEFAULT_LAYOUT,
     """The `mapqn` preset: `n_envs` envs (default 256) of rollouts of 4 steps, 150
     iterations (153,600 env steps per run at 256 envs: at least 7,680 episodes of <= 20 steps),
     2 passes over the last 2 rollouts in minibatches of 256 env steps (2,400 updates at 256
-    envs), purejaxql's PQN-VDN epsilon schedule (1 -> 0.05 over the first 30 %; its MPE runs
-    use 0.1 over 10 %), and the single-agent PQN's gamma 0.95 (the paper's) and lambda 0.65.
+    envs), epsilon 1 -> 0.05 over the first 30 % (purejaxql's PQN-VDN MPE runs: 0.1 over
+    10 %), and the single-agent PQN's gamma 0.95 (the paper's) and lambda 0.65.
     Not tuned: docs/multi_agent_learning.md."""
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
