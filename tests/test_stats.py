@@ -289,3 +289,18 @@ def test_table1_yardsticks_the_planner_and_the_specialists(rep, tmp_path):
     wrong.write_text(json.dumps({"summary": {"rows": [{"label": "IDLE"}]}}))
     with pytest.raises(ValueError, match="10 of the scenario"):
         rep.planner_values(wrong)
+
+
+def test_from_run_sets_only_its_own_learners_specialists_beside_it(rep, tmp_path):
+    # `--from-run` finds the specialists beside the run folder, and uses them only when they
+    # were trained with the run's learner (a 4096-env main job is not a 64-env Table 1).
+    learner = {"preset": "pqn-planner", "n_envs": 64}
+    for name, config in (("training", learner), ("specialists", learner),
+                         ("main-job", dict(learner, n_envs=4096))):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps({"learner": config}))
+    (tmp_path / "specialists" / "eval.json").write_text(json.dumps({"runs": []}))
+    assert rep.matching_specialists(tmp_path / "training") == {"runs": []}
+    assert rep.matching_specialists(tmp_path / "main-job") is None
+    (tmp_path / "specialists" / "eval.json").unlink()
+    assert rep.matching_specialists(tmp_path / "training") is None

@@ -168,11 +168,13 @@ def _non_negative(text: str) -> int:
 
 def multi_agent(args: argparse.Namespace) -> bool:
     """Whether the arguments select the multi-agent learner (a layout other than 'paper');
-    a one-line `ValueError` for an unknown layout, or a single-agent preset with a layout."""
-    if args.layout not in LAYOUTS:
-        raise ValueError(f"--layout {args.layout!r} is not a layout; choose one of "
+    a one-line `ValueError` for an unknown layout, or a single-agent preset with a layout.
+    Commands without `--layout` (`train.reproduce`) are the paper's."""
+    layout = getattr(args, "layout", SINGLE_AGENT_LAYOUT)
+    if layout not in LAYOUTS:
+        raise ValueError(f"--layout {layout!r} is not a layout; choose one of "
                          f"{', '.join(LAYOUTS)}")
-    if args.layout == SINGLE_AGENT_LAYOUT:
+    if layout == SINGLE_AGENT_LAYOUT:
         return False
     if args.preset != agents.DEFAULT_PRESET:
         raise ValueError(f"--preset {args.preset} trains the paper's single receiver; "

@@ -677,6 +677,21 @@ def write_results(out: Path, evaluation: dict[str, Any], title: str, seeds: int,
     return "\n".join(text)
 
 
+def matching_specialists(run_folder: Path) -> dict | None:
+    """The eval.json of the specialists beside a finished run (`<parent>/specialists`, where
+    `--specialists` writes them beside `<parent>/training`), when they were trained with the
+    run's learner (same config: preset, envs, steps); else None, so that a table never sets
+    another experiment's specialists beside a run."""
+    folder = run_folder.parent / "specialists"
+    try:
+        theirs = json.loads((folder / "config.json").read_text())["learner"]
+        ours = json.loads((run_folder / "config.json").read_text())["learner"]
+        evaluation = json.loads((folder / "eval.json").read_text())
+    except (OSError, ValueError, KeyError):
+        return None
+    return evaluation if theirs == ours else None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     wall_start = time.perf_counter()
@@ -695,9 +710,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.from_run is not None:
         timing, status = dict(run["timing"]), f"{run['status']} (tables from {args.from_run})"
         seeds = len({r["seed"] for r in evaluation["runs"]})
-        specialists_file = args.from_run.parent / "specialists" / "eval.json"
-        specialists = (json.loads(specialists_file.read_text())
-                       if specialists_file.exists() else None)
+        specialists = matching_specialists(args.from_run)
     else:
         setup_compile_cache(args, log=lambda line: print(line, flush=True))
         exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
