@@ -38,7 +38,7 @@ from train.experiment import (
     run_experiment,
 )
 
-__all__ = ["build_parser", "main", "parse_seeds", "check_writable"]
+__all__ = ["build_parser", "main", "parse_seeds", "check_writable", "run_layout"]
 
 SHARING_CHOICES = {"on": (True,), "off": (False,), "both": (True, False)}
 SINGLE_AGENT_LAYOUT = "paper"
@@ -230,18 +230,35 @@ def main(argv: list[str] | None = None) -> int:
     if not multi_agent(args):
         result = run_experiment(experiment, log=log)
         return 0 if result.status == "complete" else 130
-    from jaxmerge.multi_agent import MultiAgentMerge
-
-    env = MultiAgentMerge(LAYOUTS[args.layout])
-    result = run_experiment(experiment, env=env, log=log)
-    if result.params is not None and not args.no_eval:
-        evaluate_multi_agent(experiment, env, result, args.eval_starts, log)
+    result, _ = run_layout(experiment, args.layout, None if args.no_eval else args.eval_starts,
+                           log)
     return 0 if result.status == "complete" else 130
 
 
+def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None, log=print):
+    """Train a layout's runs (`run_experiment` on `MultiAgentMerge`) and, unless `num_starts`
+    is None, evaluate them (`evaluate_multi_agent`). Returns (the `ExperimentResult`, the
+    evaluation dict or None: nothing trained, or the evaluation interrupted by Ctrl-C)."""
+    from jaxmerge.multi_agent import MultiAgentMerge
+
+    env = MultiAgentMerge(LAYOUTS[layout])
+    result = run_experiment(experiment, env=env, log=log)
+    evaluation = None
+    if result.params is not None and num_starts is not None:
+        start = time.perf_counter()
+        try:
+            evaluation = evaluate_multi_agent(experiment, env, result, num_starts, log)
+        except KeyboardInterrupt:
+            log("evaluation interrupted; the checkpoint and metrics are kept")
+            result.status += ", evaluation interrupted"
+        result.timing["eval_s"] = time.perf_counter() - start
+    return result, evaluation
+
+
 def evaluate_multi_agent(experiment: ExperimentConfig, env, result, num_starts: int,
-                         log) -> None:
-    """The multi-agent runs' greedy evaluation, written to eval.json and summarised."""
+                         log) -> dict:
+    """The multi-agent runs' greedy evaluation, written to eval.json, summarised and
+    returned."""
     from train.agents.mapqn.evaluate import evaluate_runs, format_summary
     from train.agents.mapqn.train import Trainer
     from train.batched import stack_trees
@@ -250,8 +267,10 @@ def evaluate_multi_agent(experiment: ExperimentConfig, env, result, num_starts: 
     env_params = stack_trees([default_run_params(env, run) for run in result.runs])
     log(f"evaluating the greedy policies ({num_starts} jittered starts per case) ...")
     evaluation = evaluate_runs(trainer, result.params, env_params, result.runs, num_starts)
+    evaluation["status"] = result.status
     _write_json(experiment.out / "eval.json", evaluation)
     log(format_summary(evaluation))
+    return evaluation
 
 
 if __name__ == "__main__":

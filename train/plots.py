@@ -229,3 +229,64 @@ def sender_learning(path: Path, counts: Sequence[np.ndarray], labels: Sequence[s
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def scenario_learning_curves(path: Path, curves: dict[str, dict[str, np.ndarray]],
+                             title: str = "") -> Path:
+    """Training return and crash rate against env steps, one line per scenario (the mean
+    over its runs) in a band (`_low`, `_high`, e.g. mean -+ 1.96 standard errors).
+
+    Args:
+        curves: {"with sharing" | "without sharing": {"env_steps" (B,), "mean_return",
+            "mean_return_low", "mean_return_high", "crash_rate", "crash_rate_low",
+            "crash_rate_high" (B,)}}.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
+    for label, curve in curves.items():
+        colour = SCENARIO_COLOURS[label == "with sharing"]
+        for ax, key in zip(axes, ("mean_return", "crash_rate"), strict=True):
+            ax.plot(curve["env_steps"], curve[key], color=colour, lw=1.5, label=label)
+            ax.fill_between(curve["env_steps"], curve[f"{key}_low"], curve[f"{key}_high"],
+                            color=colour, alpha=0.2, lw=0)
+    for ax, label in zip(axes, ("training episode return (mean over runs)",
+                                "training crash rate (mean over runs)"), strict=True):
+        ax.set_xlabel("env steps (per run)")
+        _step_axis(ax)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower right")
+    fig.suptitle(title + "\nbands: mean ± 1.96 standard errors over runs", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def effect_bars(path: Path, labels: Sequence[str], estimate: np.ndarray, low: np.ndarray,
+                high: np.ndarray, title: str = "", split: int | None = None,
+                ylabel: str = "sharing effect (with - without)",
+                colours: Sequence[str] | None = None) -> Path:
+    """One bar per label (a case, a group, a layout) with its CI as an asymmetric error bar
+    (none where it is NaN); a dotted line before bar `split` (e.g. the groups after the
+    cases)."""
+    plt = _pyplot()
+    estimate, low, high = (np.asarray(a, np.float64) for a in (estimate, low, high))
+    x = np.arange(len(labels))
+    yerr = np.nan_to_num(np.clip([estimate - low, high - estimate], 0, None))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.32 * len(labels) + 2), 4.8),
+                           constrained_layout=True)
+    colour = list(colours) if colours is not None else [
+        "tab:green" if e > 0 else "tab:red" for e in estimate]
+    ax.bar(x, estimate, 0.7, yerr=yerr, color=colour, capsize=2)
+    ax.axhline(0, color="black", lw=0.6)
+    if split is not None and 0 < split < len(labels):
+        ax.axvline(split - 0.5, color="grey", ls=":", lw=1)
+    ax.set_xticks(x, labels, rotation=60 if len(labels) > 8 else 0,
+                  ha="right" if len(labels) > 8 else "center", rotation_mode="anchor",
+                  fontsize=7 if len(labels) > 20 else 9)
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title(title, fontsize=9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

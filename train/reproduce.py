@@ -6,6 +6,7 @@
     python -m train.reproduce --preset paper --seeds 5   # the paper's SB3 DQN (slow)
     python -m train.reproduce --out DIR --no-reference
     python -m train.reproduce --specialists         # and per intent, receivers trained on it alone
+    python -m train.reproduce --layout two_by_two   # the same question on a multi-agent layout
 
 Trains every run (seeds x the two scenarios) together (`train.experiment`), evaluates them
 (`train.evaluation`: the nominal start as in the paper, jittered starts, and highway-env), then
@@ -26,6 +27,15 @@ writes to `--out`:
 Beside the learned returns, per case, the planner's values (`--yardstick`, the committed
 `train/results/yardstick/yardstick.json` by default: V_intent and V_none, what the intent is
 worth to a receiver that plans) and, with --specialists, the specialists' returns.
+
+`--layout NAME` (other than `paper`, the default: the above) asks the same question on a
+multi-agent layout of `jaxmerge.layout.LAYOUTS`: its receivers trained by the multi-agent PQN
+(`mapqn` preset, `--mixer`) as `python -m train.dqn --layout` trains them (`train.dqn.
+run_layout`), both scenarios x `--seeds` in one program, evaluated on every senders' case of
+the layout (nominal and jittered starts), and written to `--out` (default
+`train/results/layouts/<NAME>/`) as `train.layout_results` describes: table.md, table.csv,
+summary.json, learning_curves.png, sharing_effect.png and training/. There is no
+highway-env cross-check, yardstick or specialists there.
 """
 
 from __future__ import annotations
@@ -42,13 +52,24 @@ from typing import Any
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.layout import LAYOUTS
 from train import stats
-from train.dqn import add_common_arguments, check_writable, config_from_args, setup_compile_cache
+from train.agents.mapqn import config as mapqn_presets
+from train.dqn import (
+    SINGLE_AGENT_LAYOUT,
+    add_common_arguments,
+    check_writable,
+    config_from_args,
+    multi_agent,
+    run_layout,
+    setup_compile_cache,
+)
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
 from train.experiment import ExperimentConfig, read_learner_config, run_experiment
 from train.plots import table1_comparison
 
 DEFAULT_OUT = Path("train/results")
+LAYOUT_OUT = Path("train/results/layouts")  # --layout NAME: LAYOUT_OUT / NAME
 
 # The paper's Table 1 (Mahajan & Zhang 2023): per case (reward mean, its standard error, crash
 # rate in %) with intent sharing, then without. Quoted, not computed.
@@ -83,7 +104,17 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_common_arguments(parser, seeds_default=DEFAULT_SEEDS,
                          reference_seeds=DEFAULT_REFERENCE_SEEDS)
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"results folder (default: {DEFAULT_OUT}, with --layout NAME "
+                             f"{LAYOUT_OUT}/NAME)")
+    parser.add_argument("--layout", default=SINGLE_AGENT_LAYOUT,
+                        help="'paper' (the paper's Table 1) or a multi-agent layout of "
+                             "jaxmerge.layout.LAYOUTS (" + ", ".join(
+                                 name for name in LAYOUTS if name != SINGLE_AGENT_LAYOUT)
+                             + "): the same question, its receivers trained by the "
+                             "multi-agent PQN ('mapqn' preset)")
+    parser.add_argument("--mixer", choices=mapqn_presets.MIXERS, default="independent",
+                        help="with --layout: the multi-agent PQN's targets")
     parser.add_argument("--specialists", action="store_true",
                         help="also train the specialists: per intent, the same learner and "
                              "seeds trained with sharing on that intent's cases alone (4 more "
@@ -692,10 +723,80 @@ def matching_specialists(run_folder: Path) -> dict | None:
     return evaluation if theirs == ours else None
 
 
+def check_layout_args(args: argparse.Namespace) -> None:
+    """A one-line `ValueError` for arguments that do not go with `--layout NAME`."""
+    multi_agent(args)  # an unknown layout, or a single-agent --preset with a layout
+    layout = LAYOUTS[args.layout]
+    if args.specialists:
+        raise ValueError(f"--specialists trains the paper's single receiver per intent; "
+                         f"not with --layout {args.layout}")
+    if layout.num_receivers < 1:
+        raise ValueError(f"--layout {args.layout} has no receivers: nothing to train")
+    if layout.num_senders < 1:
+        raise ValueError(f"--layout {args.layout} has no senders: no intent to share")
+
+
+def layout_main(args: argparse.Namespace, wall_start: float) -> int:
+    """`--layout NAME`: train (or read `--from-run`), evaluate, write the layout's tables."""
+    from jaxmerge.layout_feasibility import sender_cases
+    from train.layout_results import write_layout_results
+
+    log = lambda line: print(line, flush=True)  # noqa: E731
+    out: Path = args.out or LAYOUT_OUT / args.layout
+    try:
+        check_layout_args(args)
+        check_writable(out)
+        if args.from_run is None:
+            config = config_from_args(args)
+        else:
+            training = args.from_run
+            config = read_learner_config(training)
+            evaluation = json.loads((training / "eval.json").read_text())
+            run = json.loads((training / "run.json").read_text())
+            if getattr(config, "layout", None) != args.layout:
+                raise ValueError(f"--from-run {training} trained layout "
+                                 f"{getattr(config, 'layout', 'paper')!r}, not {args.layout!r}")
+    except (ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.from_run is not None:
+        timing, status = dict(run["timing"]), f"{run['status']} (tables from {args.from_run})"
+        seeds = len({r["seed"] for r in evaluation["runs"]})
+        metrics_csv = args.from_run / "metrics.csv"
+    else:
+        setup_compile_cache(args, log=log)
+        exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
+                               out=out / "training", evaluation=None)
+        result, evaluation = run_layout(exp, args.layout, args.eval_starts, log)
+        if evaluation is None:
+            print("no evaluation (interrupted): no table written", file=sys.stderr)
+            return 130
+        timing, status, seeds = dict(result.timing), result.status, len(args.seeds)
+        timing["reproduce_wall_s"] = time.perf_counter() - wall_start
+        metrics_csv = exp.out / "metrics.csv"
+    layout = LAYOUTS[args.layout]
+    title = (f"Sharing on {args.layout} ({layout.num_senders} sender(s), "
+             f"{layout.num_receivers} receivers, {layout.num_humans} humans): "
+             f"{config.algorithm.upper()} ({config.preset} preset, {config.mixer}), "
+             f"{seeds} seeds per scenario, {config.n_envs} envs per run, "
+             f"{config.total_steps:,} env steps per run")
+    extra = {"layout": args.layout, "seeds_per_scenario": seeds,
+             "seeds": sorted({int(r["seed"]) for r in evaluation["runs"]}),
+             "num_starts": evaluation.get("num_starts"), "learner": config.to_dict()}
+    text = write_layout_results(out, evaluation, sender_cases(layout), title, timing, status,
+                                extra, metrics_csv)
+    print(text)
+    print(f"wrote {out / 'table.md'}, table.csv, summary.json, sharing_effect.png, "
+          "learning_curves.png")
+    return 0 if status.startswith("complete") else 130
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     wall_start = time.perf_counter()
-    out: Path = args.out
+    if args.layout != SINGLE_AGENT_LAYOUT:
+        return layout_main(args, wall_start)
+    out: Path = args.out or DEFAULT_OUT
     try:
         check_writable(out)
         if args.from_run is None:

@@ -13,6 +13,10 @@ crashed), "merged" (merge success: it ended, at its last active step, on a highw
 lane 0 or 1 of a-b, b-c or c-d, without crashing); per episode: "any_crash" (any vehicle,
 receiver, sender or human, crashed during the episode) and "team_return" (the receivers'
 returns summed).
+
+`evaluate_runs` also keeps, per start kind, each run's figures per case ("per_run_case"):
+(R, C) means over the case's receivers (and its jittered starts), which the confidence
+intervals over seeds of `python -m train.reproduce --layout` are computed from.
 """
 
 from __future__ import annotations
@@ -129,6 +133,24 @@ def summarise(episodes: dict) -> dict[str, float]:
             "merge_rate": float(np.mean(episodes["merged"]))}
 
 
+def per_run_case(episodes: dict) -> dict[str, list]:
+    """Each run's figures per case, as (R, C) nested lists: "return" (the mean over
+    receivers of a receiver's return), "merged" (the share of receivers that merged),
+    "receiver_crash" (an episode in which a receiver crashed), "any_crash" (any vehicle),
+    "team_return"; over a jittered (R, C, n, ...) array also the mean over its n starts."""
+    def case_mean(x, per_receiver: bool):
+        x = np.asarray(x, np.float64)
+        if per_receiver:
+            x = x.mean(axis=-1)
+        return x.reshape(x.shape[0], x.shape[1], -1).mean(axis=-1)
+
+    return {"return": case_mean(episodes["return"], True).tolist(),
+            "merged": case_mean(episodes["merged"], True).tolist(),
+            "receiver_crash": case_mean(np.any(episodes["crashed"], axis=-1), False).tolist(),
+            "any_crash": case_mean(episodes["any_crash"], False).tolist(),
+            "team_return": case_mean(episodes["team_return"], False).tolist()}
+
+
 def evaluate_runs(trainer, params, env_params, runs, num_starts: int = 16,
                   seed: int = EVAL_SEED) -> dict:
     """The greedy evaluation of R runs as a JSON-ready dict (`python -m train.dqn --layout`'s
@@ -140,7 +162,8 @@ def evaluate_runs(trainer, params, env_params, runs, num_starts: int = 16,
     starts = {"nominal": nominal} if jittered is None else {"nominal": nominal,
                                                             "jittered": jittered}
     out = {"layout": trainer.config.layout, "cases": evaluator.labels,
-           "num_starts": num_starts, "seed": seed, "runs": [], "summary": {}}
+           "num_starts": num_starts, "seed": seed, "runs": [], "summary": {},
+           "per_run_case": {name: per_run_case(episodes) for name, episodes in starts.items()}}
     for r, run in enumerate(runs):
         out["runs"].append({**run, **{name: summarise({k: v[r] for k, v in episodes.items()})
                                       for name, episodes in starts.items()}})

@@ -1,0 +1,323 @@
+"""The tables and figures of `python -m train.reproduce --layout NAME`: the paper's question
+(does intent sharing help the receivers?) on a multi-agent layout, over seeds.
+
+Read from a layout experiment's eval.json (`train.agents.mapqn.evaluate.evaluate_runs`, its
+"per_run_case": each run's figures per senders' case) and metrics.csv; written to the
+results folder:
+
+    table.md     per case of the senders' intents, with and without sharing: the return per
+                 receiver (mean over seeds, its 95 % bootstrap CI), the share of seeds whose
+                 episode had a receiver crash and an any-vehicle crash (Wilson CIs over
+                 seeds), the merge rate, and the sharing effect (with minus without, its CI;
+                 P(with > without)), all on the nominal start; the jittered starts' return
+                 and crash share beside them; then per intent of each sender (the cases in
+                 which that sender has that intent) and over all cases (the mean row)
+    table.csv    the same figures, one row per case, group and the mean row
+    summary.json the rows, groups, mean row, timing and settings
+    learning_curves.png  training return and crash rate, mean over seeds per scenario
+    sharing_effect.png   the sharing effect per case, group and over all cases, with its CI
+
+Groups and the mean row are over seeds of each seed's mean over the cases (their crash
+shares' CIs are bootstraps over seeds: a seed's cases share its policy, so they are not
+independent trials). Every CI is `train.stats`'.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from train import stats
+from train.evaluation import mean_se
+
+SCENARIOS = ("sharing", "no_sharing")
+METRICS = ("return", "merged", "receiver_crash", "any_crash")
+
+
+def per_seed(evaluation: dict[str, Any], kind: str = "nominal") -> dict[str, dict[str, np.ndarray]]:
+    """Per scenario, {metric: (n seeds, C cases) float64, "seed": (n,)} from eval.json's
+    "per_run_case"[kind]."""
+    if "per_run_case" not in evaluation:
+        raise ValueError("eval.json has no per_run_case (written before train.reproduce "
+                         "--layout existed): rerun the evaluation")
+    figures = evaluation["per_run_case"][kind]
+    sharing = np.array([bool(run["sharing"]) for run in evaluation["runs"]])
+    seeds = np.array([int(run.get("seed", r)) for r, run in enumerate(evaluation["runs"])])
+    arrays = {k: np.asarray(figures[k], np.float64) for k in METRICS}
+    cases = len(evaluation["cases"])
+    for k, v in arrays.items():
+        if v.shape != (len(sharing), cases):
+            raise ValueError(f"per_run_case[{kind!r}][{k!r}] has shape {v.shape}, not "
+                             f"({len(sharing)} runs, {cases} cases)")
+    out = {}
+    for name, mask in (("sharing", sharing), ("no_sharing", ~sharing)):
+        if not mask.any():
+            raise ValueError(f"no run {name.replace('_', ' ')} in eval.json: both scenarios "
+                             "are needed for the sharing effect")
+        out[name] = {**{k: v[mask] for k, v in arrays.items()}, "seed": seeds[mask]}
+    return out
+
+
+def _share(values: np.ndarray, single_case: bool, **kw) -> stats.Interval:
+    """The crash share over seeds: Wilson where each seed is one trial (one case's nominal
+    episode), else a bootstrap of the mean of each seed's share."""
+    if single_case and np.all((values == 0) | (values == 1)):
+        return stats.proportion_ci(int(values.sum()), values.size)
+    return stats.mean_ci(values, **kw)
+
+
+def figures(nominal: dict, jittered: dict | None, cases: np.ndarray,
+            n_resamples: int = stats.N_RESAMPLES, seed: int = stats.SEED) -> dict[str, Any]:
+    """The row of the cases `cases` (indices): each seed's mean over them, then per scenario
+    mean, standard error and CIs over seeds, and the sharing effect (see the module
+    docstring). Keys: `{scenario}_reward_mean/_se/_ci_low/_ci_high`,
+    `{scenario}_{receiver,any}_crash_pct` (+ `_ci_low/_ci_high`), `{scenario}_merge_pct`,
+    `{scenario}_seeds`, `{scenario}_jittered_reward_mean`,
+    `{scenario}_jittered_{receiver,any}_crash_pct`; `effect_reward_diff`, `effect_p_better`,
+    `effect_receiver_crash_pct_diff`, `effect_any_crash_pct_diff`,
+    `effect_jittered_reward_diff` (each + `_ci_low/_ci_high`)."""
+    kw = {"n_resamples": n_resamples, "seed": seed}
+    single = len(cases) == 1
+    mean = {name: {k: nominal[name][k][:, cases].mean(axis=1) for k in METRICS}
+            for name in SCENARIOS}
+    row: dict[str, Any] = {"cases": int(len(cases))}
+    for name in SCENARIOS:
+        m = mean[name]
+        reward_mean, reward_se = mean_se(m["return"])
+        reward = stats.mean_ci(m["return"], **kw)
+        row.update({f"{name}_reward_mean": float(reward_mean),
+                    f"{name}_reward_se": float(reward_se),
+                    f"{name}_reward_ci_low": reward.low, f"{name}_reward_ci_high": reward.high})
+        for crash in ("receiver", "any"):
+            share = _share(m[f"{crash}_crash"], single, **kw)
+            row.update(share.as_dict(f"{name}_{crash}_crash_pct", scale=100.0))
+        row[f"{name}_merge_pct"] = 100 * float(m["merged"].mean())
+        row[f"{name}_seeds"] = int(m["return"].size)
+        if jittered is not None:
+            for k, key in (("return", "jittered_reward_mean"),
+                           ("receiver_crash", "jittered_receiver_crash_pct"),
+                           ("any_crash", "jittered_any_crash_pct")):
+                value = float(jittered[name][k][:, cases].mean())
+                row[f"{name}_{key}"] = value if k == "return" else 100 * value
+    on, off = mean["sharing"], mean["no_sharing"]
+    row.update(stats.difference_ci(on["return"], off["return"], **kw).as_dict(
+        "effect_reward_diff"))
+    row.update(stats.probability_of_improvement(on["return"], off["return"], **kw).as_dict(
+        "effect_p_better"))
+    for crash in ("receiver", "any"):
+        row.update(stats.difference_ci(on[f"{crash}_crash"], off[f"{crash}_crash"],
+                                       **kw).as_dict(f"effect_{crash}_crash_pct_diff",
+                                                     scale=100.0))
+    if jittered is not None:
+        row.update(stats.difference_ci(
+            jittered["sharing"]["return"][:, cases].mean(axis=1),
+            jittered["no_sharing"]["return"][:, cases].mean(axis=1), **kw).as_dict(
+            "effect_jittered_reward_diff"))
+    return row
+
+
+def sender_groups(cases: list[tuple]) -> list[tuple[str, np.ndarray]]:
+    """(label, case indices) per sender and intent: the cases in which that sender has that
+    intent (`jaxmerge.layout_feasibility.sender_cases`' tuples of (intent, trigger))."""
+    groups = []
+    for m in range(len(cases[0])):
+        intents = list(dict.fromkeys(case[m][0] for case in cases))
+        for intent in intents:
+            idx = np.array([c for c, case in enumerate(cases) if case[m][0] == intent])
+            groups.append((f"sender {m + 1} {intent}", idx))
+    return groups
+
+
+def layout_rows(evaluation: dict[str, Any], cases: list[tuple],
+                n_resamples: int = stats.N_RESAMPLES, seed: int = stats.SEED
+                ) -> tuple[list[dict], list[dict], dict]:
+    """(per case rows, per sender-intent group rows, the mean row over all cases), each a
+    `figures` dict with its "case" label."""
+    labels = list(evaluation["cases"])
+    if len(cases) != len(labels):
+        raise ValueError(f"eval.json has {len(labels)} cases, the layout {len(cases)}")
+    nominal = per_seed(evaluation, "nominal")
+    jittered = (per_seed(evaluation, "jittered")
+                if "jittered" in evaluation["per_run_case"] else None)
+    kw = {"n_resamples": n_resamples, "seed": seed}
+    rows = [{"case": label, **figures(nominal, jittered, np.array([c]), **kw)}
+            for c, label in enumerate(labels)]
+    groups = [{"case": label, **figures(nominal, jittered, idx, **kw)}
+              for label, idx in sender_groups(cases)]
+    mean = {"case": "mean over cases",
+            **figures(nominal, jittered, np.arange(len(labels)), **kw)}
+    return rows, groups, mean
+
+
+def _ci(low: float, high: float, digits: int = 3, pct: bool = False) -> str:
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "[n/a]"
+    if pct:
+        return f"[{low:.0f}, {high:.0f}]"
+    return f"[{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def _cells(r: dict[str, Any]) -> list[str]:
+    cells = []
+    for name in SCENARIOS:
+        cells.append(f"{r[f'{name}_reward_mean']:.3f} "
+                     f"{_ci(r[f'{name}_reward_ci_low'], r[f'{name}_reward_ci_high'])}")
+    cells.append(f"**{r['effect_reward_diff']:+.3f}** "
+                 f"{_ci(r['effect_reward_diff_ci_low'], r['effect_reward_diff_ci_high'])}")
+    cells.append(f"{r['effect_p_better']:.2f}")
+    for crash in ("receiver", "any"):
+        for name in SCENARIOS:
+            key = f"{name}_{crash}_crash_pct"
+            cells.append(f"{r[key]:.0f} {_ci(r[f'{key}_ci_low'], r[f'{key}_ci_high'], pct=True)}")
+    cells.append(f"{r['sharing_merge_pct']:.1f} / {r['no_sharing_merge_pct']:.1f}")
+    if "sharing_jittered_reward_mean" in r:
+        cells.append(f"{r['sharing_jittered_reward_mean']:.3f} / "
+                     f"{r['no_sharing_jittered_reward_mean']:.3f}")
+        low, high = (r[f"effect_jittered_reward_diff_ci_{s}"] for s in ("low", "high"))
+        cells.append(f"{r['effect_jittered_reward_diff']:+.3f} {_ci(low, high)}")
+        cells.append(f"{r['sharing_jittered_any_crash_pct']:.1f} / "
+                     f"{r['no_sharing_jittered_any_crash_pct']:.1f}")
+    return cells
+
+
+def _head(jittered: bool) -> list[str]:
+    head = ["return per receiver, with sharing [95% CI]", "without sharing [95% CI]",
+            "sharing effect (with - without) [95% CI]", "P(with > without)",
+            "receiver crash % with [CI]", "without [CI]",
+            "any-vehicle crash % with [CI]", "without [CI]", "merged % with / without"]
+    if jittered:
+        head += ["jittered return with / without", "jittered effect [95% CI]",
+                 "jittered any crash % with / without"]
+    return head
+
+
+def markdown(rows: list[dict], groups: list[dict], mean: dict, title: str,
+             notes: list[str]) -> str:
+    """table.md's text: the per-case table (and the mean row), then the groups' table."""
+    jittered = "sharing_jittered_reward_mean" in mean
+    head = _head(jittered)
+
+    def table(first: str, body: list[dict]) -> list[str]:
+        lines = ["| " + " | ".join([first, *head]) + " |", "|" + "---|" * (len(head) + 1)]
+        for r in body:
+            lines.append("| " + " | ".join([r["case"], *_cells(r)]) + " |")
+        lines.append("| " + " | ".join(["**mean over cases**", *_cells(mean)]) + " |")
+        return lines
+
+    crash_kind = ("the share of seeds whose nominal episode of the case had a receiver "
+                  "crash / any vehicle crash (Wilson 95 % CI over seeds)")
+    text = [f"## {title}", "", "### Per case of the senders' intents (nominal start)", "",
+            *table("senders' case", rows), "",
+            "### Per intent of each sender (the cases in which it has that intent)", "",
+            *table("sender, intent", groups), "",
+            "Return per receiver: the mean over the case's receivers of a receiver's return "
+            "while active, per seed; mean over seeds and its 95 % bootstrap CI "
+            "(`train.stats.mean_ci`). Sharing effect: with minus without sharing over seeds "
+            "(`difference_ci`, the two scenarios' runs resampled independently), "
+            f"P(with > without) its probability of improvement. Crash %: {crash_kind}; in "
+            "the groups and the mean row, the mean over seeds of each seed's share of "
+            "crashing cases, with a bootstrap CI over seeds. Merged %: receivers that ended "
+            "on the highway without crashing. Groups and mean row: each seed's mean over "
+            "the cases, then over seeds.", ""]
+    if jittered:
+        text += ["Jittered: the evaluation's jittered starts (the same for every run), each "
+                 "seed's mean over them; any crash %: the share of those episodes.", ""]
+    return "\n".join(text + notes)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def scenario_curves(metrics_csv: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Per scenario ("with sharing", "without sharing"), the training curves of metrics.csv
+    averaged over its runs: "env_steps" (B,), and per metric "mean_return" / "crash_rate"
+    its mean over runs and the mean -+ 1.96 standard errors ("_low", "_high"); NaN bins
+    (no episode ended) are left out of the means."""
+    with metrics_csv.open() as f:
+        table = list(csv.DictReader(f))
+    out = {}
+    for sharing, label in (("1", "with sharing"), ("0", "without sharing")):
+        mine = [r for r in table if r["sharing"] in (sharing, str(sharing == "1"))]
+        if not mine:
+            continue
+        runs = sorted({r["run"] for r in mine}, key=int)
+        steps = sorted({int(r["env_steps"]) for r in mine})
+        curve: dict[str, np.ndarray] = {"env_steps": np.array(steps)}
+        for key in ("mean_return", "crash_rate"):
+            grid = np.full((len(runs), len(steps)), np.nan)
+            for r in mine:
+                grid[runs.index(r["run"]), steps.index(int(r["env_steps"]))] = float(r[key])
+            count = np.sum(np.isfinite(grid), axis=0)
+            safe = np.where(np.isfinite(grid), grid, 0.0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                m = np.where(count > 0, safe.sum(axis=0) / count, np.nan)
+                var = ((np.where(np.isfinite(grid), grid - m, 0.0) ** 2).sum(axis=0)
+                       / np.maximum(count - 1, 1))
+                se = np.where(count > 1, np.sqrt(var / np.maximum(count, 1)), 0.0)
+            curve[key], curve[f"{key}_low"], curve[f"{key}_high"] = m, m - 1.96 * se, m + 1.96 * se
+        out[label] = curve
+    return out
+
+
+def write_layout_results(out: Path, evaluation: dict[str, Any], cases: list[tuple],
+                         title: str, timing: dict[str, Any], status: str,
+                         extra: dict[str, Any] | None = None,
+                         metrics_csv: Path | None = None) -> str:
+    """table.md, table.csv, summary.json, sharing_effect.png and (given `metrics_csv`)
+    learning_curves.png into `out`; returns table.md's text."""
+    from train.plots import effect_bars, scenario_learning_curves
+
+    rows, groups, mean = layout_rows(evaluation, cases)
+    wall = timing.get("reproduce_wall_s", timing.get("wall_s", float("nan")))
+    notes = ["### Timing (this machine, this run)", "",
+             f"- wall-clock: {wall:.1f} s; compilation of the training loop: "
+             f"{timing.get('compile_s', float('nan')):.1f} s; training: "
+             f"{timing.get('train_s', float('nan')):.1f} s "
+             f"({timing.get('env_steps_per_s', float('nan')):,.0f} env steps/s over all "
+             f"runs); evaluation: {timing.get('eval_s', float('nan')):.1f} s",
+             f"- status: {status}", ""]
+    text = markdown(rows, groups, mean, title, notes)
+    (out / "table.md").write_text(text)
+    write_csv(out / "table.csv", [*rows, *groups, mean])
+    labelled = [*rows, *groups, mean]
+    effect_bars(out / "sharing_effect.png", [r["case"] for r in labelled],
+                np.array([r["effect_reward_diff"] for r in labelled]),
+                np.array([r["effect_reward_diff_ci_low"] for r in labelled]),
+                np.array([r["effect_reward_diff_ci_high"] for r in labelled]),
+                title=title + "\nsharing effect on the return per receiver (with - without), "
+                              "95 % bootstrap CI over seeds; right: groups and mean",
+                split=len(rows))
+    if metrics_csv is not None and metrics_csv.exists():
+        scenario_learning_curves(out / "learning_curves.png", scenario_curves(metrics_csv),
+                                 title=title)
+    (out / "summary.json").write_text(json.dumps(_json_ready({
+        **(extra or {}), "title": title, "status": status, "timing": timing,
+        "cases": [r["case"] for r in rows], "rows": rows, "groups": groups,
+        "aggregate": mean,
+        "statistics": {"confidence": stats.CONFIDENCE, "n_resamples": stats.N_RESAMPLES,
+                       "seed": stats.SEED, "over": "seeds (runs) per scenario",
+                       "start": "nominal (jittered_* keys: the jittered starts)"},
+    }), indent=2) + "\n")
+    return text
+
+
+def _json_ready(value: Any) -> Any:
+    """NaN (an undefined CI) as null, numpy scalars as Python's: strict JSON."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_ready(value.tolist())
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return None
+    return value.item() if isinstance(value, np.generic) else value
