@@ -1,0 +1,152 @@
+"""`python -m train.reproduce --layout NAME` and `python -m train.layout_experiment`: the
+writers on hand-made evaluations, the CLI's one-line errors, one tiny end-to-end run."""
+
+from __future__ import annotations
+
+import csv
+import json
+import types
+
+import numpy as np
+import pytest
+
+from jaxmerge.layout import LAYOUTS
+from train import layout_experiment, layout_results, reproduce, stats
+
+# Two senders, two intents each: 4 cases.
+CASES = [(("IDLE", None), ("IDLE", None)), (("IDLE", None), ("FASTER", 190.0)),
+         (("FASTER", 190.0), ("IDLE", None)), (("FASTER", 190.0), ("FASTER", 190.0))]
+LABELS = ["IDLE+IDLE", "IDLE+FASTER@190", "FASTER@190+IDLE", "FASTER@190+FASTER@190"]
+SEEDS = 6
+
+
+def hand_made_evaluation(effect=(0.5, 0.2, 0.0, -0.1)) -> dict:
+    """SEEDS runs per scenario; without sharing returns 2 + noise; with sharing `effect`
+    more per case. Without sharing, seed 0 crashes (a receiver, and so any vehicle) in case
+    0; with sharing nothing crashes; a human crashes in case 3 of seed 1 without sharing."""
+    rng = np.random.default_rng(0)
+    runs, returns, receiver, anyc, merged = [], [], [], [], []
+    for sharing in (True, False):
+        for seed in range(SEEDS):
+            runs.append({"run": len(runs), "seed": seed, "sharing": sharing})
+            ret = 2.0 + 0.05 * rng.standard_normal(4) + (np.array(effect) if sharing else 0)
+            crash = np.zeros(4)
+            other = np.zeros(4)
+            if not sharing and seed == 0:
+                crash[0] = other[0] = 1.0
+            if not sharing and seed == 1:
+                other[3] = 1.0
+            returns.append(ret.tolist())
+            receiver.append(crash.tolist())
+            anyc.append(other.tolist())
+            merged.append((1.0 - 0.5 * crash).tolist())
+    figures = {"return": returns, "merged": merged, "receiver_crash": receiver,
+               "any_crash": anyc, "team_return": (2 * np.array(returns)).tolist()}
+    jittered = {k: (np.array(v) * 0.9).tolist() for k, v in figures.items()}
+    return {"layout": "two_by_two", "cases": LABELS, "num_starts": 4, "runs": runs,
+            "summary": {}, "per_run_case": {"nominal": figures, "jittered": jittered}}
+
+
+def test_rows_give_the_sharing_effect_its_sign_cis_and_the_mean_row():
+    evaluation = hand_made_evaluation()
+    rows, groups, mean = layout_results.layout_rows(evaluation, CASES, n_resamples=500)
+    assert [r["case"] for r in rows] == LABELS
+    assert rows[0]["effect_reward_diff"] > 0.3 and rows[0]["effect_reward_diff_ci_low"] > 0
+    assert rows[3]["effect_reward_diff"] < 0
+    for r in [*rows, *groups, mean]:
+        assert r["effect_reward_diff_ci_low"] <= r["effect_reward_diff"] \
+            <= r["effect_reward_diff_ci_high"]
+        assert r["sharing_seeds"] == r["no_sharing_seeds"] == SEEDS
+    # The mean row: each seed's mean over the cases, then over seeds.
+    assert mean["effect_reward_diff"] == pytest.approx(
+        np.mean([r["effect_reward_diff"] for r in rows]))
+    assert mean["cases"] == 4 and mean["sharing_reward_mean"] == pytest.approx(
+        np.mean([r["sharing_reward_mean"] for r in rows]))
+    # A case's crash share: Wilson over seeds (1 of 6 seeds crashed without sharing).
+    wilson = stats.proportion_ci(1, SEEDS)
+    assert rows[0]["no_sharing_receiver_crash_pct"] == pytest.approx(100 / SEEDS)
+    assert rows[0]["no_sharing_receiver_crash_pct_ci_high"] == pytest.approx(100 * wilson.high)
+    assert rows[0]["sharing_receiver_crash_pct"] == 0.0
+    assert rows[3]["no_sharing_any_crash_pct"] == pytest.approx(100 / SEEDS)
+    assert rows[3]["no_sharing_receiver_crash_pct"] == 0.0
+    assert mean["no_sharing_any_crash_pct"] == pytest.approx(100 * 2 / (4 * SEEDS))
+    assert rows[0]["effect_receiver_crash_pct_diff"] == pytest.approx(-100 / SEEDS)
+    # Groups: per sender and intent, the cases in which that sender has that intent.
+    assert [g["case"] for g in groups] == ["sender 1 IDLE", "sender 1 FASTER",
+                                           "sender 2 IDLE", "sender 2 FASTER"]
+    assert groups[0]["effect_reward_diff"] == pytest.approx(
+        np.mean([rows[0]["effect_reward_diff"], rows[1]["effect_reward_diff"]]))
+    assert rows[0]["sharing_jittered_reward_mean"] == pytest.approx(
+        0.9 * rows[0]["sharing_reward_mean"])
+
+
+def test_writers_make_every_file_and_the_summary(tmp_path):
+    evaluation = hand_made_evaluation()
+    text = layout_results.write_layout_results(
+        tmp_path, evaluation, CASES, "hand-made", {"reproduce_wall_s": 60.0}, "complete",
+        {"seeds_per_scenario": SEEDS})
+    for label in [*LABELS, "sender 2 FASTER", "**mean over cases**"]:
+        assert f"| {label} |" in text
+    for name in ("table.md", "table.csv", "summary.json", "sharing_effect.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    with (tmp_path / "table.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == 4 + 4 + 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["cases"] == LABELS and summary["aggregate"]["case"] == "mean over cases"
+
+    # The driver's summary over it, the paper's Table 1 row beside it.
+    line = layout_experiment.layout_line("two_by_two", summary)
+    paper = {"aggregate": {**{f"{s}_{k}": 3.0 for s in ("sharing", "no_sharing") for k in
+                              ("reward_mean", "reward_ci_low", "reward_ci_high")},
+                           **{f"{s}_crash_pct{t}": 0.0 for s in ("sharing", "no_sharing")
+                              for t in ("", "_ci_low", "_ci_high")},
+                           "sharing_seeds": 20, "effect_reward_diff": 0.293,
+                           "effect_reward_diff_ci_low": 0.293,
+                           "effect_reward_diff_ci_high": 0.293},
+             "rows": [{}] * 10}
+    out = tmp_path / "summary"
+    out.mkdir()
+    md = layout_experiment.write_summary(
+        out, [line], layout_experiment.paper_line(paper, tmp_path / "paper.json"))
+    assert "| paper (Table 1) |" in md and "+0.293" in md and "| two_by_two |" in md
+    assert f"**{line['effect_reward_diff']:+.3f}" in md and "1.0 min" in md
+    assert (out / "sharing_by_layout.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--layout", "nowhere"], "is not a layout"),
+    (["--layout", "two_by_two", "--specialists"], "--specialists"),
+    (["--layout", "two_by_two", "--preset", "fast"], "drop --preset"),
+    (["--layout", "empty"], "has no receivers"),
+])
+def test_reproduce_rejects_bad_layout_arguments_in_one_line(argv, message, capsys, tmp_path,
+                                                            monkeypatch):
+    monkeypatch.setitem(LAYOUTS, "empty", types.SimpleNamespace(num_receivers=0,
+                                                                num_senders=1))
+    assert reproduce.main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+
+
+def test_driver_rejects_an_unknown_layout(capsys, tmp_path):
+    assert layout_experiment.main(["--layouts", "paper", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a multi-agent layout" in err
+
+
+def test_reproduce_layout_end_to_end(tmp_path, capsys):
+    out = tmp_path / "two_by_two"
+    assert reproduce.main(["--layout", "two_by_two", "--seeds", "2", "--n-envs", "8",
+                           "--total-steps", "64", "--eval-starts", "1",
+                           "--no-compile-cache", "--out", str(out)]) == 0
+    for name in ("table.md", "table.csv", "summary.json", "learning_curves.png",
+                 "sharing_effect.png", "training/eval.json", "training/metrics.csv"):
+        assert (out / name).stat().st_size > 0, name
+    cases = json.loads((out / "summary.json").read_text())["cases"]
+    assert len(cases) == 40
+    table = (out / "table.md").read_text()
+    assert all(f"| {label} |" in table for label in cases)
+    # The driver reads the finished folder.
+    assert layout_experiment.main(["--layouts", "two_by_two", "--from-runs",
+                                   "--out", str(tmp_path)]) == 0
+    assert "| two_by_two |" in (tmp_path / "summary.md").read_text()
