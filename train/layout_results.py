@@ -157,7 +157,7 @@ def _ci(low: float, high: float, digits: int = 3, pct: bool = False) -> str:
     if not (np.isfinite(low) and np.isfinite(high)):
         return "[n/a]"
     if pct:
-        return f"[{low:.0f}, {high:.0f}]"
+        return f"[{low:.1f}, {high:.1f}]"
     return f"[{low:.{digits}f}, {high:.{digits}f}]"
 
 
@@ -172,7 +172,7 @@ def _cells(r: dict[str, Any]) -> list[str]:
     for crash in ("receiver", "any"):
         for name in SCENARIOS:
             key = f"{name}_{crash}_crash_pct"
-            cells.append(f"{r[key]:.0f} {_ci(r[f'{key}_ci_low'], r[f'{key}_ci_high'], pct=True)}")
+            cells.append(f"{r[key]:.1f} {_ci(r[f'{key}_ci_low'], r[f'{key}_ci_high'], pct=True)}")
     cells.append(f"{r['sharing_merge_pct']:.1f} / {r['no_sharing_merge_pct']:.1f}")
     if "sharing_jittered_reward_mean" in r:
         cells.append(f"{r['sharing_jittered_reward_mean']:.3f} / "

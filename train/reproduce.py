@@ -65,7 +65,7 @@ from train.dqn import (
     setup_compile_cache,
 )
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
-from train.experiment import ExperimentConfig, read_learner_config, run_experiment
+from train.experiment import ExperimentConfig, _write_json, read_learner_config, run_experiment
 from train.plots import table1_comparison
 
 DEFAULT_OUT = Path("train/results")
@@ -736,6 +736,16 @@ def check_layout_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--layout {args.layout} has no senders: no intent to share")
 
 
+def _previous_timing(out: Path) -> dict | None:
+    """The timing of the run that wrote `out`'s summary.json (its tables rebuilt with
+    --from-run keep it), if it has the whole command's wall time."""
+    try:
+        timing = json.loads((out / "summary.json").read_text())["timing"]
+    except (OSError, ValueError, KeyError):
+        return None
+    return timing if "reproduce_wall_s" in timing else None
+
+
 def layout_main(args: argparse.Namespace, wall_start: float) -> int:
     """`--layout NAME`: train (or read `--from-run`), evaluate, write the layout's tables."""
     from jaxmerge.layout_feasibility import sender_cases
@@ -760,7 +770,8 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     if args.from_run is not None:
-        timing, status = dict(run["timing"]), f"{run['status']} (tables from {args.from_run})"
+        timing = dict(evaluation.get("timing") or _previous_timing(out) or run["timing"])
+        status = f"{evaluation.get('status', run['status'])} (tables from {args.from_run})"
         seeds = len({r["seed"] for r in evaluation["runs"]})
         metrics_csv = args.from_run / "metrics.csv"
     else:
@@ -773,6 +784,8 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
             return 130
         timing, status, seeds = dict(result.timing), result.status, len(args.seeds)
         timing["reproduce_wall_s"] = time.perf_counter() - wall_start
+        evaluation["timing"] = timing  # kept for --from-run's tables
+        _write_json(exp.out / "eval.json", evaluation)
         metrics_csv = exp.out / "metrics.csv"
     layout = LAYOUTS[args.layout]
     title = (f"Sharing on {args.layout} ({layout.num_senders} sender(s), "
