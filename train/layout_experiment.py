@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--paper", type=Path, default=None,
                         help="the paper layout's Table 1 summary.json (default: the first of "
                              + ", ".join(str(p) for p in PAPER_SUMMARIES) + " that exists)")
+    parser.add_argument("--note", action="append", default=[],
+                        help="a line added under summary.md's table (repeatable), e.g. which "
+                             "layouts were not run and why")
     add_compile_cache_arguments(parser)
     return parser
 
@@ -155,7 +159,7 @@ def summary_markdown(lines: list[dict[str, Any]]) -> str:
 
 
 def write_summary(out: Path, layouts: list[dict[str, Any]], paper: dict[str, Any] | None,
-                  notes: list[str] = ()) -> str:
+                  notes: Sequence[str] = ()) -> str:
     """summary.md, summary.json and sharing_by_layout.png into `out`; returns summary.md."""
     from train.plots import effect_bars
 
@@ -234,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     if not layouts:
         return code or 2
     paper = None if paper_summary is None else paper_line(paper_summary, paper_source)
-    print(write_summary(args.out, layouts, paper))
+    print(write_summary(args.out, layouts, paper, [f"{note}\n" for note in args.note]))
     print(f"wrote {args.out / 'summary.md'}, summary.json, sharing_by_layout.png")
     return code
 
