@@ -391,9 +391,10 @@ def benchmark(args: argparse.Namespace, command: str, log: Log = print) -> dict[
         if "default" not in skip:
             cache = tmp / "cache-default"  # fresh: the first run compiles, the second reads
             log(f"{LABELS['default_cold']} ...")
-            if reproduce("default_cold", "pqn", args.seeds, tmp / "default-cold", cache):
+            default = agents.DEFAULT_PRESET
+            if reproduce("default_cold", default, args.seeds, tmp / "default-cold", cache):
                 log(f"{LABELS['default_warm']} ...")
-                reproduce("default_warm", "pqn", args.seeds, tmp / "default-warm", cache)
+                reproduce("default_warm", default, args.seeds, tmp / "default-warm", cache)
         if "fast" not in skip:
             log(f"{LABELS['fast']} ({args.fast_seeds} seed(s)) ...")
             reproduce("fast", "fast", args.fast_seeds, tmp / "fast", tmp / "cache-fast")
