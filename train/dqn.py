@@ -33,9 +33,9 @@ from train.agents.pqn import config as pqn_presets
 from train.evaluation import EvalConfig
 from train.experiment import (
     ExperimentConfig,
-    _write_json,
     default_run_params,
     run_experiment,
+    write_json,
 )
 
 __all__ = ["build_parser", "main", "parse_seeds", "check_writable", "run_layout"]
@@ -268,7 +268,7 @@ def evaluate_multi_agent(experiment: ExperimentConfig, env, result, num_starts: 
     log(f"evaluating the greedy policies ({num_starts} jittered starts per case) ...")
     evaluation = evaluate_runs(trainer, result.params, env_params, result.runs, num_starts)
     evaluation["status"] = result.status
-    _write_json(experiment.out / "eval.json", evaluation)
+    write_json(experiment.out / "eval.json", evaluation)
     log(format_summary(evaluation))
     return evaluation
 

@@ -228,7 +228,7 @@ def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]]) 
     return path
 
 
-def _write_json(path: Path, data: Any) -> Path:
+def write_json(path: Path, data: Any) -> Path:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
     tmp.replace(path)
@@ -332,7 +332,7 @@ def run_experiment(exp: ExperimentConfig, env=None,
     metric_names = trainer.metric_names
     steps_per_iteration = c.n_envs * c.env_steps_per_iteration  # transitions of one run
 
-    _write_json(out / "config.json", {
+    write_json(out / "config.json", {
         LEARNER_KEY: c.to_dict(),
         "algorithm": c.algorithm,
         "runs": runs,
@@ -472,13 +472,13 @@ def run_experiment(exp: ExperimentConfig, env=None,
                                       exp.evaluation, progress=log, evaluator=evaluator)
                 timing["eval_s"] = time.perf_counter() - start
                 evaluation["status"] = status
-                _write_json(out / "eval.json", evaluation)
+                write_json(out / "eval.json", evaluation)
                 log(format_summary(evaluation))
             except KeyboardInterrupt:
                 log("evaluation interrupted; the checkpoint and metrics are kept")
                 status = status + ", evaluation interrupted"
     timing["wall_s"] = time.perf_counter() - wall_start
-    _write_json(out / "run.json", {"status": status, "iterations_done": done_iterations,
+    write_json(out / "run.json", {"status": status, "iterations_done": done_iterations,
                                    "iterations_total": total, "timing": timing,
                                    "devices": describe(mesh)})
     log(f"done ({status}) in {timing['wall_s']:.1f} s; files in {out}/")

@@ -55,7 +55,7 @@ from train.dqn import (
     setup_compile_cache,
 )
 from train.evaluation import CASE_LABELS
-from train.experiment import ExperimentConfig, _write_json, env_source_hash, run_experiment
+from train.experiment import ExperimentConfig, env_source_hash, run_experiment, write_json
 
 __all__ = ["build_parser", "main", "parse_cases", "parse_omegas"]
 
@@ -166,7 +166,7 @@ def rebuild_report(out: Path, log=print) -> int:
     checkpoints = [load_checkpoint(out / name / "checkpoint.msgpack") for name in phases_in_order]
     params = jax.tree.map(lambda *xs: np.concatenate(xs), *[c.params for c in checkpoints])
     evaluation["summary"] = summary.summarise(evaluation)
-    _write_json(out / "eval.json", evaluation)
+    write_json(out / "eval.json", evaluation)
     log(report.write_report(out, evaluation, params))
     log(f"rebuilt {out}/intent_choice.md and its figures")
     return 0
@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         f"({sum(work):,} run-iterations at the {MS_PER_RUN_ITERATION:g} ms each measured on a "
         f"quiet 2-core CPU), plus compilation (~30 s per phase) and evaluation; the progress "
         f"lines measure it on this machine")
-    _write_json(out / "config.json", {
+    write_json(out / "config.json", {
         "algorithm": "intent_choice", "omegas": list(args.omega), "seeds": list(args.seeds),
         "sharing": list(sharing),
         "phases": [{"name": p["name"], "config": p["config"].to_dict(),
@@ -282,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             joint = results[0][1]
             if joint.metrics is not None:
                 evaluation["training_choices"] = summary.training_choices(joint.metrics, joint.runs)
-            _write_json(out / "eval.json", evaluation)
+            write_json(out / "eval.json", evaluation)
             report_text = report.write_report(out, evaluation, params)
             timing["eval_s"] = time.perf_counter() - start
             log(report_text)
@@ -290,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
             log("evaluation interrupted; the checkpoints and metrics are kept")
             status += ", evaluation interrupted"
     timing["wall_s"] = time.perf_counter() - wall_start
-    _write_json(out / "run.json", {"status": status, "timing": timing})
+    write_json(out / "run.json", {"status": status, "timing": timing})
     log(f"done ({status}) in {timing['wall_s']:.1f} s; files in {out}/")
     return 0 if status == "complete" else 130
 

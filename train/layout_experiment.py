@@ -29,7 +29,14 @@ from typing import Any
 import numpy as np
 
 from train import reproduce
-from train.dqn import _positive, add_compile_cache_arguments, parse_seeds
+from train.agents.mapqn.config import MIXERS
+from train.dqn import (
+    SINGLE_AGENT_LAYOUT,
+    _non_negative,
+    _positive,
+    add_compile_cache_arguments,
+    parse_seeds,
+)
 
 DEFAULT_LAYOUTS = ("two_by_two", "one_by_three", "dense")
 PAPER_SUMMARIES = (Path("train/results/main-job-planner-20seeds/summary.json"),
@@ -51,9 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="parallel envs per run (default: the mapqn preset's)")
     parser.add_argument("--total-steps", type=_positive, default=None,
                         help="env steps per run (default: the preset's)")
-    parser.add_argument("--eval-starts", type=int, default=None,
+    parser.add_argument("--eval-starts", type=_non_negative, default=None,
                         help="jittered starts per case (default: train.reproduce's)")
-    parser.add_argument("--mixer", choices=("independent", "vdn"), default="independent")
+    parser.add_argument("--mixer", choices=MIXERS, default="independent")
     parser.add_argument("--out", type=Path, default=reproduce.LAYOUT_OUT,
                         help="the folder of the layouts' folders and of the summary")
     parser.add_argument("--from-runs", action="store_true",
@@ -211,9 +218,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         for name in args.layouts:
-            if name not in LAYOUTS or name == "paper":
+            if name not in LAYOUTS or name == SINGLE_AGENT_LAYOUT:
+                others = (n for n in LAYOUTS if n != SINGLE_AGENT_LAYOUT)
                 raise ValueError(f"--layouts: {name!r} is not a multi-agent layout; choose "
-                                 f"from {', '.join(n for n in LAYOUTS if n != 'paper')}")
+                                 f"from {', '.join(others)}")
         paper_summary, paper_source = find_paper(args.paper)
         args.out.mkdir(parents=True, exist_ok=True)
     except (ValueError, OSError) as error:

@@ -65,7 +65,7 @@ from train.dqn import (
     setup_compile_cache,
 )
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
-from train.experiment import ExperimentConfig, _write_json, read_learner_config, run_experiment
+from train.experiment import ExperimentConfig, read_learner_config, run_experiment, write_json
 from train.plots import table1_comparison
 
 DEFAULT_OUT = Path("train/results")
@@ -785,7 +785,7 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
         timing, status, seeds = dict(result.timing), result.status, len(args.seeds)
         timing["reproduce_wall_s"] = time.perf_counter() - wall_start
         evaluation["timing"] = timing  # kept for --from-run's tables
-        _write_json(exp.out / "eval.json", evaluation)
+        write_json(exp.out / "eval.json", evaluation)
         metrics_csv = exp.out / "metrics.csv"
     layout = LAYOUTS[args.layout]
     title = (f"Sharing on {args.layout} ({layout.num_senders} sender(s), "
