@@ -27,12 +27,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.fusion import divide_by_one
 from jaxmerge.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH
 
 OBSTACLE_LENGTH = 2.0  # m, `RoadObject.LENGTH`
 OBSTACLE_WIDTH = 2.0  # m, `RoadObject.WIDTH`
 NUM_OBJECTS = sc.NUM_VEHICLES + 1
 OBSTACLE = sc.NUM_VEHICLES
+# From this many vehicles on, `pair_tests` stores its results behind a fusion boundary. Below
+# it XLA builds each pair field in one fused loop; from 9 vehicles on (10 objects) it evaluates
+# `_pairs`'s concatenation of 9+ pieces apart and then fuses the tests into every per-vehicle
+# chain of `resolve` that reads them: measured (4096 envs, float32), the sub-step cost 1.5-2x
+# as much per vehicle at 9-15 vehicles without the boundary, and the same at 16; with it, 5 %
+# more at 6-8 vehicles, where it is therefore not used.
+STORED_TESTS_MIN_VEHICLES = 9
 
 
 @functools.cache
@@ -93,7 +101,8 @@ def pair_tests(position, cos, sin, speed, dt: float):
         (intersecting, will_intersect, translation): (P,), (P,) bool, (P, 2) m.
 
     Every quantity is a (P,) array of scalars (no trailing vector axes), so that XLA's CPU
-    backend fuses the whole test into a few vectorised loops over the batch.
+    backend fuses the whole test into a few vectorised loops over the batch. From
+    `STORED_TESTS_MIN_VEHICLES` on, the results pass a fusion boundary (`fusion`).
     """
     _, _, half_length, half_width, diagonal = pair_layout(position.shape[-2] - 1)
     ax_, bx = _pairs(position[..., 0])
@@ -143,7 +152,13 @@ def pair_tests(position, cos, sin, speed, dt: float):
     # not |d| > reach, compared squared (no square root; equal up to rounding at the boundary).
     reach = (a_diag + b_diag) / 2 + a_speed * dt
     near = (reach >= 0) & ~(dx * dx + dy * dy > reach * reach)
-    return ~separated & near, ~sweep_separated & near, translation
+    intersecting, will_intersect = ~separated & near, ~sweep_separated & near
+    if position.shape[-2] - 1 < STORED_TESTS_MIN_VEHICLES:
+        return intersecting, will_intersect, translation
+    stored = divide_by_one(jnp.concatenate(
+        [intersecting[..., None].astype(dx.dtype), will_intersect[..., None].astype(dx.dtype),
+         translation], axis=-1), position[..., 0, 0])  # (P, 4)
+    return stored[..., 0] > 0, stored[..., 1] > 0, stored[..., 2:]
 
 
 def resolve(crashed, intersecting, will_intersect, translation):

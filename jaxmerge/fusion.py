@@ -1,4 +1,4 @@
-"""A fusion boundary for XLA's CPU backend: compute a value once for all its consumers.
+"""Fusion boundaries for XLA's CPU backend: compute a value once for all its consumers.
 
 XLA fuses a cheap-looking elementwise producer into every fusion that consumes it, so a value
 read by many consumers is recomputed in each of them: measured on the sub-step, `cos(heading)`
@@ -12,6 +12,13 @@ computed once and stored.
 `materialize` multiplies by the identity matrix: exact for finite values (x * 1 + 0 * y = x,
 with -0 turned into +0), at the cost of a (batch, n) x (n, n) product, n <= 21 here. It is not
 exact for inf or nan (0 * inf = nan contaminates the row), so it takes finite values only.
+
+The product costs 2n operations per element, too many for a wide array (the collision tests'
+P = 136 pairs at 16 vehicles). `divide_by_one` is the boundary for those: XLA does not copy a
+division, an operation it counts as expensive, into several consumers, so the division and
+what it reads are evaluated once. It is exact for every value (x / 1 = x). Measured where it
+is used (`collision.pair_tests`): it halves the sub-step's cost at 9-15 vehicles and costs
+about 5 % at 6-8, where XLA does not duplicate the tests in the first place.
 """
 
 from __future__ import annotations
@@ -31,3 +38,10 @@ def materialize(x):
         return materialize(x.astype(jnp.float32)).astype(x.dtype)
     identity = jnp.eye(x.shape[-1], dtype=x.dtype)
     return jnp.matmul(x, identity, precision=jax.lax.Precision.HIGHEST)
+
+
+def divide_by_one(x, like):
+    """x (any shape) divided by a 1 that XLA cannot fold away (computed from `like`, a float
+    scalar, with a comparison that nan would fail): a fusion boundary for wide arrays."""
+    one = jnp.where(like == like, 1.0, 2.0).astype(x.dtype)
+    return x / one
