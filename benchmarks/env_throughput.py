@@ -231,32 +231,54 @@ def make_layout_rollout(layout_name: str, n_envs: int, steps: int):
     return jax.jit(run)
 
 
-def _time_compiled(run, repeats: int) -> tuple[float, list[float]]:
+def _compile(run) -> tuple[object, float]:
+    """(the compiled rollout, its compile time in s), warmed up once."""
     key = jax.random.key(0)
     start = time.perf_counter()
     compiled = run.lower(key).compile()
     compile_s = time.perf_counter() - start
     compiled(key).block_until_ready()  # warm-up
-    times = []
-    for repeat in range(repeats):
-        start = time.perf_counter()
-        compiled(jax.random.key(repeat + 1)).block_until_ready()
-        times.append(time.perf_counter() - start)
-    return compile_s, times
+    return compiled, compile_s
 
 
-def time_layouts(names, n_envs: int, steps: int, repeats: int, reference_steps: int) -> dict:
+def _time_once(compiled, repeat: int) -> float:
+    start = time.perf_counter()
+    compiled(jax.random.key(repeat + 1)).block_until_ready()
+    return time.perf_counter() - start
+
+
+def _time_compiled(run, repeats: int) -> tuple[float, list[float]]:
+    """(compile time, the times of `repeats` runs) of one rollout, in s."""
+    compiled, compile_s = _compile(run)
+    return compile_s, [_time_once(compiled, repeat) for repeat in range(repeats)]
+
+
+def time_layouts(names, n_envs: int, steps: int, repeats: int, reference_steps: int,
+                 envpool_threads: int) -> dict:
     """Per layout: compile time and throughput of `MultiAgentMerge` at `n_envs`, and of the
-    highway-env multi-agent reference (one env); `IntentMerge` at the same batch beside it."""
+    highway-env multi-agent reference (one env); `IntentMerge` and EnvPool's `merge-v0` (the
+    paper's road only; when installed) at the same batch beside them.
+
+    Every rollout is compiled first; the timed runs then go round the rollouts `repeats`
+    times (IntentMerge, each layout, ...), so that a change of the machine's speed during the
+    benchmark falls on all of them and the ratios between layouts hold."""
     from jaxmerge.layout import LAYOUTS
     from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
 
+    load_before = os.getloadavg()[0]
+    rollouts = {None: make_jax_rollout(n_envs, steps)}
+    rollouts.update({name: make_layout_rollout(name, n_envs, steps) for name in names})
+    compiled = {name: _compile(run) for name, run in rollouts.items()}
+    times = {name: [] for name in rollouts}
+    for repeat in range(repeats):
+        for name in rollouts:
+            times[name].append(_time_once(compiled[name][0], repeat))
+    single = n_envs * steps / statistics.median(times[None])
+    print(f"IntentMerge at {n_envs}: {single:,.0f} steps/s (compile {compiled[None][1]:.1f} s)")
     rows = []
-    single_compile, single_times = _time_compiled(make_jax_rollout(n_envs, steps), repeats)
     for name in names:
         layout = LAYOUTS[name]
-        compile_s, times = _time_compiled(make_layout_rollout(name, n_envs, steps), repeats)
-        env_steps = n_envs * steps / statistics.median(times)
+        env_steps = n_envs * steps / statistics.median(times[name])
         reference = MultiAgentMergeEnv(layout)
         reference.reset(seed=0)
         rng = np.random.default_rng(0)
@@ -270,24 +292,24 @@ def time_layouts(names, n_envs: int, steps: int, repeats: int, reference_steps: 
         rows.append({
             "layout": name, "vehicles": layout.num_vehicles,
             "receivers": layout.num_receivers, "senders": layout.num_senders,
-            "n_envs": n_envs, "steps_per_env": steps, "compile_s": compile_s,
-            "seconds": times, "env_steps_per_s": env_steps,
+            "n_envs": n_envs, "steps_per_env": steps, "compile_s": compiled[name][1],
+            "seconds": times[name], "env_steps_per_s": env_steps,
             "agent_steps_per_s": env_steps * layout.num_receivers,
             "vehicle_substeps_per_s": env_steps * dynamics.sc.SUBSTEPS * layout.num_vehicles,
             "reference_env_steps_per_s": reference_steps / reference_s})
         print(f"{name} ({layout.num_vehicles} vehicles): {env_steps:,.0f} env steps/s, "
               f"{rows[-1]['vehicle_substeps_per_s']:,.0f} vehicle sub-steps/s, compile "
-              f"{compile_s:.1f} s; highway-env {rows[-1]['reference_env_steps_per_s']:.1f} "
-              "env steps/s", flush=True)
-    single_compile_2, single_times_2 = _time_compiled(make_jax_rollout(n_envs, steps), repeats)
-    single = n_envs * steps / statistics.median(single_times + single_times_2)
-    print(f"IntentMerge at {n_envs}: {single:,.0f} steps/s (compile {single_compile:.1f} s)")
+              f"{compiled[name][1]:.1f} s; highway-env "
+              f"{rows[-1]['reference_env_steps_per_s']:.1f} env steps/s", flush=True)
+    envpool = time_envpool(n_envs, max(4, 20_000 // n_envs), envpool_threads)
+    if envpool:
+        print(f"EnvPool merge-v0 at {n_envs}: {envpool['steps_per_s']:,.0f} steps/s")
     return {"date": datetime.date.today().isoformat(), "machine": machine(),
-            "dtype": str(jnp.asarray(0.0).dtype), "load_before": os.getloadavg()[0],
+            "dtype": str(jnp.asarray(0.0).dtype), "load_before": load_before,
+            "load_after": os.getloadavg()[0],
             "intent_merge": {"n_envs": n_envs, "steps_per_s": single,
-                             "compile_s": [single_compile, single_compile_2],
-                             "seconds": single_times + single_times_2},
-            "layouts": rows}
+                             "compile_s": compiled[None][1], "seconds": times[None]},
+            "envpool": envpool, "layouts": rows}
 
 
 def write_results(result: dict) -> None:
@@ -409,7 +431,7 @@ def main(argv=None) -> None:
 
         names = args.layouts or list(LAYOUTS)
         layouts = time_layouts(names, args.layout_n_envs, args.layout_steps, args.repeats,
-                               min(args.reference_steps, 100))
+                               min(args.reference_steps, 100), args.envpool_threads)
         if not args.no_write:
             LAYOUT_RAW.write_text(json.dumps(layouts, indent=2))
             print(f"wrote {LAYOUT_RAW}")

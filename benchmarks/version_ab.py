@@ -4,11 +4,14 @@
 `benchmarks.env_throughput.time_jax` (auto-resetting random-action rollouts of
 `jaxmerge.IntentMerge`, compile time apart, the median of `--repeats` timed runs with
 `block_until_ready`) in a subprocess of each tree, alternating (this tree, the other, ...), so
-that a change of the machine's speed falls on both. The ratio of the medians over rounds says
-what a change cost. Writes `--out` (JSON) and prints a Markdown table.
+that a change of the machine's speed falls on both. With `--layout NAME` the rollouts are a
+layout's `MultiAgentMerge` (`env_throughput.make_layout_rollout`; env steps/s), for commits
+that have the layouts. The ratio of the medians over rounds says what a change cost. Writes
+`--out` (JSON) and prints a Markdown table.
 
     python -m benchmarks.version_ab --ref d6e922c             # 4096 envs, 3 rounds
     python -m benchmarks.version_ab --ref HEAD~5 --n-envs 64 1024
+    python -m benchmarks.version_ab --ref 1e6ec2e --layout one_by_three --out /tmp/ab.json
 """
 
 from __future__ import annotations
@@ -26,13 +29,23 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TIMER = ("import json, sys; from benchmarks.env_throughput import time_jax; "
          "print(json.dumps(time_jax(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]))))")
+LAYOUT_TIMER = (
+    "import json, statistics, sys; "
+    "from benchmarks.env_throughput import _time_compiled, make_layout_rollout; "
+    "n, steps, repeats, name = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]; "
+    "compile_s, times = _time_compiled(make_layout_rollout(name, n, steps), repeats); "
+    "print(json.dumps({'n_envs': n, 'steps_per_env': steps, 'compile_s': compile_s, "
+    "'seconds': times, 'steps_per_s': n * steps / statistics.median(times)}))")
 
 
-def time_tree(tree: Path, n_envs: int, steps: int, repeats: int) -> dict:
-    """`time_jax` run in a subprocess with `tree` first on the path."""
+def time_tree(tree: Path, n_envs: int, steps: int, repeats: int,
+              layout: str | None = None) -> dict:
+    """`time_jax` (or, given a layout, its rollout's env steps/s) in a subprocess with `tree`
+    first on the path."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    out = subprocess.run([sys.executable, "-c", TIMER, str(n_envs), str(steps), str(repeats)],
-                         cwd=tree, env=env, check=True, capture_output=True, text=True)
+    command = [sys.executable, "-c", TIMER if layout is None else LAYOUT_TIMER, str(n_envs),
+               str(steps), str(repeats)] + ([] if layout is None else [layout])
+    out = subprocess.run(command, cwd=tree, env=env, check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -44,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=40, help="policy steps per env per run")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--layout", default=None,
+                        help="time this layout's MultiAgentMerge instead of IntentMerge")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "version_ab.json")
     args = parser.parse_args(argv)
     revision = subprocess.run(["git", "rev-parse", "--short", args.ref], cwd=ROOT, check=True,
@@ -60,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
                 runs = {"this": [], "ref": []}
                 for _ in range(args.rounds):
                     for name, tree in (("this", ROOT), ("ref", other)):
-                        runs[name].append(time_tree(tree, n_envs, args.steps, args.repeats))
+                        runs[name].append(time_tree(tree, n_envs, args.steps, args.repeats,
+                                                    args.layout))
                         print(f"{n_envs} envs, {name}: {runs[name][-1]['steps_per_s']:,.0f} "
                               f"steps/s", flush=True)
                 median = {k: statistics.median(r["steps_per_s"] for r in v)
@@ -72,8 +88,10 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT,
                            check=False, capture_output=True)
-    args.out.write_text(json.dumps({"this": here, "ref": revision, "date": time.strftime(
-        "%Y-%m-%d %H:%M"), "cpus": os.cpu_count(), "rows": rows}, indent=1) + "\n")
+    args.out.write_text(json.dumps({"this": here, "ref": revision, "layout": args.layout,
+                                    "date": time.strftime("%Y-%m-%d %H:%M"),
+                                    "load_after": os.getloadavg()[0], "cpus": os.cpu_count(),
+                                    "rows": rows}, indent=1) + "\n")
     print(f"| envs | {here} steps/s | {revision} steps/s | ratio | compile s ({here} / "
           f"{revision}) |\n|---|---|---|---|---|")
     for r in rows:

@@ -12,6 +12,7 @@ import pytest
 
 from jaxmerge.layout import LAYOUTS
 from train import layout_experiment, layout_results, reproduce, stats
+from train.dqn import build_parser, config_from_args, multi_agent
 
 # Two senders, two intents each: 4 cases.
 CASES = [(("IDLE", None), ("IDLE", None)), (("IDLE", None), ("FASTER", 190.0)),
@@ -129,9 +130,23 @@ def test_reproduce_rejects_bad_layout_arguments_in_one_line(argv, message, capsy
 
 
 def test_driver_rejects_an_unknown_layout(capsys, tmp_path):
-    assert layout_experiment.main(["--layouts", "paper", "--out", str(tmp_path)]) == 2
+    assert layout_experiment.main(["--layouts", "nowhere", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "not a multi-agent layout" in err
+    assert err.count("\n") == 1 and "is not a layout" in err
+
+
+def test_paper_layout_runs_through_the_multi_agent_learner_only_when_asked():
+    args = build_parser().parse_args(["--layout", "paper"])
+    assert not multi_agent(args)
+    args = build_parser().parse_args(["--layout", "paper", "--multi-agent"])
+    assert multi_agent(args)
+    config = config_from_args(args)
+    assert (config.algorithm, config.layout, config.num_receivers) == ("mapqn", "paper", 1)
+    # The driver passes --multi-agent for the paper's layout, and only for it.
+    driver = layout_experiment.build_parser().parse_args([])
+    assert driver.layouts[0] == "paper"
+    assert "--multi-agent" in layout_experiment.reproduce_argv(driver, "paper")
+    assert "--multi-agent" not in layout_experiment.reproduce_argv(driver, "two_by_two")
 
 
 def test_reproduce_layout_end_to_end(tmp_path, capsys):

@@ -38,7 +38,8 @@ from train.experiment import (
     write_json,
 )
 
-__all__ = ["build_parser", "main", "parse_seeds", "check_writable", "run_layout"]
+__all__ = ["build_parser", "main", "parse_seeds", "check_writable", "run_layout",
+           "add_multi_agent_argument"]
 
 SHARING_CHOICES = {"on": (True,), "off": (False,), "both": (True, False)}
 SINGLE_AGENT_LAYOUT = "paper"
@@ -121,6 +122,14 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
     add_compile_cache_arguments(parser)
 
 
+def add_multi_agent_argument(parser: argparse.ArgumentParser) -> None:
+    """--multi-agent: the multi-agent PQN on the paper's layout too (one receiver)."""
+    parser.add_argument("--multi-agent", action="store_true",
+                        help="train the layout's receivers with the multi-agent PQN ('mapqn' "
+                             "preset) even on --layout paper, where it has one receiver: the "
+                             "layouts' like-for-like two-car case")
+
+
 def add_compile_cache_arguments(parser: argparse.ArgumentParser) -> None:
     """--compile-cache DIR and --no-compile-cache (read by `setup_compile_cache`)."""
     parser.add_argument("--compile-cache", type=Path, default=compile_cache.default_directory(),
@@ -151,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mixer", choices=mapqn_presets.MIXERS, default="independent",
                         help="with --layout: the multi-agent PQN's targets, per receiver "
                              "('independent') or VDN's team target ('vdn')")
+    add_multi_agent_argument(parser)
     parser.add_argument("--out", type=Path, default=None,
                         help="output folder (default: runs/<preset>-<time>)")
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation")
@@ -167,14 +177,14 @@ def _non_negative(text: str) -> int:
 
 
 def multi_agent(args: argparse.Namespace) -> bool:
-    """Whether the arguments select the multi-agent learner (a layout other than 'paper');
-    a one-line `ValueError` for an unknown layout, or a single-agent preset with a layout.
-    Commands without `--layout` (`train.reproduce`) are the paper's."""
+    """Whether the arguments select the multi-agent learner (a layout other than 'paper', or
+    `--multi-agent`); a one-line `ValueError` for an unknown layout, or a single-agent preset
+    with a layout. Commands without `--layout` are the paper's."""
     layout = getattr(args, "layout", SINGLE_AGENT_LAYOUT)
     if layout not in LAYOUTS:
         raise ValueError(f"--layout {layout!r} is not a layout; choose one of "
                          f"{', '.join(LAYOUTS)}")
-    if layout == SINGLE_AGENT_LAYOUT:
+    if layout == SINGLE_AGENT_LAYOUT and not getattr(args, "multi_agent", False):
         return False
     if args.preset != agents.DEFAULT_PRESET:
         raise ValueError(f"--preset {args.preset} trains the paper's single receiver; "

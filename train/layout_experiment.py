@@ -1,11 +1,13 @@
 """`python -m train.layout_experiment`: does intent sharing help as the traffic grows?
 
-    python -m train.layout_experiment                               # two_by_two one_by_three dense
+    python -m train.layout_experiment                 # paper two_by_two one_by_three dense
     python -m train.layout_experiment --layouts two_by_two --seeds 5
     python -m train.layout_experiment --from-runs                   # tables from finished folders
 
 Runs `python -m train.reproduce --layout NAME` for each layout (`--seeds` seeds x both
-scenarios, the `mapqn` preset) into `--out`/NAME, or with `--from-runs` reads the finished
+scenarios, the `mapqn` preset; `paper` with `--multi-agent`: the paper's two cars through the
+same learner, the like-for-like two-car case) into `--out`/NAME, or with `--from-runs` reads
+the finished
 folders' summary.json, and writes to `--out` (default `train/results/layouts/`):
 
     summary.md            per layout: the mean sharing effect over its cases (with minus
@@ -38,7 +40,7 @@ from train.dqn import (
     parse_seeds,
 )
 
-DEFAULT_LAYOUTS = ("two_by_two", "one_by_three", "dense")
+DEFAULT_LAYOUTS = ("paper", "two_by_two", "one_by_three", "dense")
 PAPER_SUMMARIES = (Path("train/results/main-job-planner-20seeds/summary.json"),
                    Path("train/results/summary.json"))
 
@@ -51,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "--layout for each, then summary.md and sharing_by_layout.png.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--layouts", nargs="+", default=list(DEFAULT_LAYOUTS),
-                        help="layouts of jaxmerge.layout.LAYOUTS, in order")
+                        help="layouts of jaxmerge.layout.LAYOUTS, in order ('paper': the "
+                             "paper's two cars, trained by the same multi-agent PQN)")
     parser.add_argument("--seeds", type=parse_seeds, default=parse_seeds("20"),
                         help="a count (5: seeds 0-4), a list (0,3,7) or a range (10-14)")
     parser.add_argument("--n-envs", type=_positive, default=None,
@@ -79,6 +82,8 @@ def reproduce_argv(args: argparse.Namespace, layout: str) -> list[str]:
     """`train.reproduce`'s arguments for one layout."""
     argv = ["--layout", layout, "--seeds", ",".join(str(s) for s in args.seeds),
             "--out", str(args.out / layout), "--mixer", args.mixer]
+    if layout == SINGLE_AGENT_LAYOUT:  # its two cars through the multi-agent PQN too
+        argv.append("--multi-agent")
     for flag, value in (("--n-envs", args.n_envs), ("--total-steps", args.total_steps),
                         ("--eval-starts", args.eval_starts)):
         if value is not None:
@@ -218,10 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         for name in args.layouts:
-            if name not in LAYOUTS or name == SINGLE_AGENT_LAYOUT:
-                others = (n for n in LAYOUTS if n != SINGLE_AGENT_LAYOUT)
-                raise ValueError(f"--layouts: {name!r} is not a multi-agent layout; choose "
-                                 f"from {', '.join(others)}")
+            if name not in LAYOUTS:
+                raise ValueError(f"--layouts: {name!r} is not a layout; choose from "
+                                 f"{', '.join(LAYOUTS)}")
         paper_summary, paper_source = find_paper(args.paper)
         args.out.mkdir(parents=True, exist_ok=True)
     except (ValueError, OSError) as error:

@@ -58,6 +58,7 @@ from train.agents.mapqn import config as mapqn_presets
 from train.dqn import (
     SINGLE_AGENT_LAYOUT,
     add_common_arguments,
+    add_multi_agent_argument,
     check_writable,
     config_from_args,
     multi_agent,
@@ -115,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "multi-agent PQN ('mapqn' preset)")
     parser.add_argument("--mixer", choices=mapqn_presets.MIXERS, default="independent",
                         help="with --layout: the multi-agent PQN's targets")
+    add_multi_agent_argument(parser)
     parser.add_argument("--specialists", action="store_true",
                         help="also train the specialists: per intent, the same learner and "
                              "seeds trained with sharing on that intent's cases alone (4 more "
@@ -807,7 +809,12 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     wall_start = time.perf_counter()
-    if args.layout != SINGLE_AGENT_LAYOUT:
+    try:
+        layout_run = multi_agent(args)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if layout_run:
         return layout_main(args, wall_start)
     out: Path = args.out or DEFAULT_OUT
     try:
