@@ -232,10 +232,11 @@ class MultiAgentMerge:
             sender_return=jnp.zeros((m,), dtype))
         return self.observe(state), state
 
-    def jittered_start(self, key, intent, trigger_x, params: EnvParams):
-        """(obs, state): the senders' given (M,) intent ids and trigger x, the starts jittered
-        (unless `params.jitter` is off). The humans' jitter is drawn as `IntentMerge` draws
-        its humans' (so `PAPER` gives the same starts from the same key)."""
+    def start_values(self, key, jitter):
+        """(s (N,) m, speed (N,) m/s) per slot: the nominal starts, jittered from `key` unless
+        `jitter` (() bool) is off. The humans' jitter is drawn as `IntentMerge` draws its
+        humans' (so `PAPER` gives the same starts from the same key); the receivers' and
+        senders' only where the layout gives them some."""
         s_key, v_key = jax.random.split(key)
         dtype = jnp.asarray(0.0).dtype
         s = jnp.asarray(self._s, dtype)
@@ -244,18 +245,38 @@ class MultiAgentMerge:
         ds = jax.random.uniform(s_key, (h,), dtype, -self._s_jitter[c:], self._s_jitter[c:])
         dv = jax.random.uniform(v_key, (h,), dtype, -self._speed_jitter[c:],
                                 self._speed_jitter[c:])
-        s = s.at[c:].add(jnp.where(params.jitter, ds, 0.0))
-        speed = speed.at[c:].add(jnp.where(params.jitter, dv, 0.0))
+        s = s.at[c:].add(jnp.where(jitter, ds, 0.0))
+        speed = speed.at[c:].add(jnp.where(jitter, dv, 0.0))
         if np.any(self._s_jitter[:c]) or np.any(self._speed_jitter[:c]):
             cs_key, cv_key = jax.random.split(jax.random.fold_in(key, 1))
             ds = jax.random.uniform(cs_key, (c,), dtype, -self._s_jitter[:c],
                                     self._s_jitter[:c])
             dv = jax.random.uniform(cv_key, (c,), dtype, -self._speed_jitter[:c],
                                     self._speed_jitter[:c])
-            s = s.at[:c].add(jnp.where(params.jitter, ds, 0.0))
-            speed = speed.at[:c].add(jnp.where(params.jitter, dv, 0.0))
+            s = s.at[:c].add(jnp.where(jitter, ds, 0.0))
+            speed = speed.at[:c].add(jnp.where(jitter, dv, 0.0))
+        return s, speed
+
+    def jittered_start(self, key, intent, trigger_x, params: EnvParams):
+        """(obs, state): the senders' given (M,) intent ids and trigger x, the starts jittered
+        (unless `params.jitter` is off) as `start_values` draws them."""
+        s, speed = self.start_values(key, params.jitter)
         vehicles = initial_vehicles(self._lane, s, speed, self.fleet)
         return self.start(vehicles, intent, trigger_x, params.sharing)
+
+    def start_episode(self, key, intents, triggers, sharing: bool, jitter: bool = True
+                      ) -> Episode:
+        """The `layout.Episode` of `jittered_start`'s start from `key` (host side): the same
+        s (m) and speeds (m/s), the default dtype's values as floats, so that highway-env's
+        reference (`MultiAgentMergeEnv(layout, episode=...)`) and `reset_to` start where
+        `jittered_start` does (jitted, up to 1 ulp of a position: XLA orders its sums
+        differently). `intents`: (M,) names; `triggers`: (M,) x (m), None for IDLE."""
+        s, speed = jax.device_get(self.start_values(key, jnp.asarray(jitter)))
+        return Episode(intents=tuple(intents),
+                       triggers=tuple(None if t is None else float(t) for t in triggers),
+                       sharing=bool(sharing), lanes=tuple(int(v) for v in self._lane),
+                       longitudinal=tuple(float(v) for v in s),
+                       speeds=tuple(float(v) for v in speed))
 
     def draw_intents(self, intent_key, trigger_key):
         """(M,) intent ids and (M,) trigger x drawn as the layout says: per sender, its intent

@@ -18,6 +18,8 @@ CASES = [(("IDLE", None), ("IDLE", None)), (("IDLE", None), ("FASTER", 190.0)),
          (("FASTER", 190.0), ("IDLE", None)), (("FASTER", 190.0), ("FASTER", 190.0))]
 LABELS = ["IDLE+IDLE", "IDLE+FASTER@190", "FASTER@190+IDLE", "FASTER@190+FASTER@190"]
 SEEDS = 6
+SLOTS = ["receiver 1", "receiver 2", "sender 1", "sender 2", "human 1", "human 2", "human 3",
+         "human 4"]
 
 
 def hand_made_evaluation(effect=(0.5, 0.2, 0.0, -0.1)) -> dict:
@@ -43,8 +45,16 @@ def hand_made_evaluation(effect=(0.5, 0.2, 0.0, -0.1)) -> dict:
     figures = {"return": returns, "merged": merged, "receiver_crash": receiver,
                "any_crash": anyc, "team_return": (2 * np.array(returns)).tolist()}
     jittered = {k: (np.array(v) * 0.9).tolist() for k, v in figures.items()}
-    return {"layout": "two_by_two", "cases": LABELS, "num_starts": 4, "runs": runs,
-            "summary": {}, "per_run_case": {"nominal": figures, "jittered": jittered}}
+    # Who crashed: receiver 1 in the receiver crash, human 3 in the other (8 slots).
+    slot = np.zeros((len(runs), 4, len(SLOTS)))
+    slot[:, :, 0], slot[:, :, 6] = receiver, np.array(anyc) - np.array(receiver)
+    for kind in (figures, jittered):
+        kind.update(slot_crash=slot.tolist(), receivers_crashed=slot[..., :2].sum(-1).tolist(),
+                    senders_crashed=slot[..., 2:4].sum(-1).tolist(),
+                    humans_crashed=slot[..., 4:].sum(-1).tolist())
+    return {"layout": "two_by_two", "cases": LABELS, "slots": SLOTS, "num_starts": 4,
+            "runs": runs, "summary": {},
+            "per_run_case": {"nominal": figures, "jittered": jittered}}
 
 
 def test_rows_give_the_sharing_effect_its_sign_cis_and_the_mean_row():
@@ -78,6 +88,21 @@ def test_rows_give_the_sharing_effect_its_sign_cis_and_the_mean_row():
         np.mean([rows[0]["effect_reward_diff"], rows[1]["effect_reward_diff"]]))
     assert rows[0]["sharing_jittered_reward_mean"] == pytest.approx(
         0.9 * rows[0]["sharing_reward_mean"])
+
+
+def test_who_crashes_names_the_crashed_vehicles_per_case():
+    who = layout_results.who_crashes(hand_made_evaluation())
+    # Without sharing: seed 0 crashed receiver 1 in case 0, seed 1 human 3 in case 3.
+    assert [(r["case"], r["scenario"]) for r in who] == [(LABELS[0], "no_sharing"),
+                                                         (LABELS[3], "no_sharing")]
+    assert who[0]["nominal_slots"] == {"receiver 1": pytest.approx(1 / SEEDS)}
+    assert who[1]["nominal_slots"] == {"human 3": pytest.approx(1 / SEEDS)}
+    assert who[1]["nominal_humans_crashed"] == pytest.approx(1 / SEEDS)
+    assert who[1]["nominal_receivers_crashed"] == 0.0
+    lines = layout_results.crash_markdown(who, ["nominal", "jittered"])
+    assert f"| {LABELS[3]} | no sharing | 0.00 / 0.00 / 0.17 | human 3 17 % |" in "\n".join(lines)
+    assert layout_results.who_crashes({**hand_made_evaluation(), "per_run_case": {
+        "nominal": {"return": []}}}) == []  # an eval.json from before
 
 
 def test_writers_make_every_file_and_the_summary(tmp_path):
@@ -137,7 +162,7 @@ def test_driver_rejects_an_unknown_layout(capsys, tmp_path):
 def test_reproduce_layout_end_to_end(tmp_path, capsys):
     out = tmp_path / "two_by_two"
     assert reproduce.main(["--layout", "two_by_two", "--seeds", "2", "--n-envs", "8",
-                           "--total-steps", "64", "--eval-starts", "1",
+                           "--total-steps", "64", "--eval-starts", "1", "--reference-seeds", "1",
                            "--no-compile-cache", "--out", str(out)]) == 0
     for name in ("table.md", "table.csv", "summary.json", "learning_curves.png",
                  "sharing_effect.png", "training/eval.json", "training/metrics.csv"):
@@ -146,6 +171,14 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
     assert len(cases) == 40
     table = (out / "table.md").read_text()
     assert all(f"| {label} |" in table for label in cases)
+    # Seed 0's run of each scenario replayed in highway-env from the 40 nominal starts.
+    check = json.loads((out / "training/eval.json").read_text())["reference"]
+    assert check["runs"] == [0, 2] and check["num_starts"] == 0
+    assert len(check["summary"]["sharing"]["nominal"]["per_case"]) == 40
+    assert np.shape(check["episodes"]["nominal"]["vehicle_crashed"]) == (2, 40, 8)
+    rows = json.loads((out / "summary.json").read_text())["reference"]
+    assert len(rows) == 2 * 41 and rows[-1]["case"] == "all cases"
+    assert "### The same policies in highway-env" in table and "### Who crashes" in table
     # The driver reads the finished folder.
     assert layout_experiment.main(["--layouts", "two_by_two", "--from-runs",
                                    "--out", str(tmp_path)]) == 0

@@ -1,9 +1,10 @@
 """The multi-agent PQN (`train.agents.mapqn`): masked actions, the independent and VDN
 targets and the VDN loss against loops written from their definitions, determinism and
 independent seeds, a tiny run on `two_by_two` over 2 seeds x 2 scenarios in one vmapped
-program, its greedy evaluation, and that both mixers learn a stand-in two-agent chain whose
-receivers need their agent id (the mixers differ only in targets and loss, which do not
-depend on the env: one compiled `two_by_two` run keeps the file's time down)."""
+program, its greedy evaluation (who crashed included) and the same policies replayed in
+highway-env, and that both mixers learn a stand-in two-agent chain whose receivers need
+their agent id (the mixers differ only in targets and loss, which do not depend on the
+env: one compiled `two_by_two` run keeps the file's time down)."""
 
 from __future__ import annotations
 
@@ -19,8 +20,9 @@ from test_pqn import lambda_returns_by_loop, leaves_equal, run_slice
 from jaxmerge import scenario as sc
 from train import agents, dqn
 from train.agents.mapqn.config import MAPQNConfig
-from train.agents.mapqn.evaluate import MultiAgentEvaluator, summarise
+from train.agents.mapqn.evaluate import MultiAgentEvaluator, slot_names, summarise
 from train.agents.mapqn.losses import mixed_loss, mixed_targets
+from train.agents.mapqn.reference import policy_inputs, reference_episodes
 from train.agents.mapqn.train import Trainer, make_train
 from train.batched import stack_trees
 from train.checkpoint import load_checkpoint
@@ -205,26 +207,105 @@ def test_same_seed_same_result_different_seeds_differ(tiny):
             assert not np.allclose(a, b)
 
 
-def test_greedy_evaluation_on_every_case(tiny):
+@pytest.fixture(scope="module")
+def tiny_evaluation(tiny):
+    """The tiny runs' greedy evaluation: (evaluator, nominal, jittered), 1 jittered start."""
     trainer, _, _, env_params, state, _ = tiny
     evaluator = MultiAgentEvaluator(trainer, num_starts=1)
-    nominal, jittered = evaluator(state.params, env_params)
+    return (evaluator, *evaluator(state.params, env_params))
+
+
+def test_greedy_evaluation_on_every_case(tiny, tiny_evaluation):
+    trainer, _, _, env_params, state, _ = tiny
+    evaluator, nominal, jittered = tiny_evaluation
+    layout = trainer.env.layout
     runs, cases, k = len(SEEDS), len(evaluator.labels), trainer.num_agents
     assert cases == 40  # two_by_two: 10 cases of AV 2 x 4 of the second sender
     assert nominal["return"].shape == (runs, cases, k)
     assert jittered["return"].shape == (runs, cases, 1, k)
     assert nominal["any_crash"].shape == (runs, cases)
+    assert nominal["vehicle_crashed"].shape == (runs, cases, layout.num_vehicles)
+    assert nominal["actions"].shape == (runs, cases, sc.MAX_EPISODE_STEPS, k)
     for episodes in (nominal, jittered):
         assert np.isfinite(episodes["return"]).all()
         assert not (episodes["merged"] & episodes["crashed"]).any()
-        assert (episodes["any_crash"] >= episodes["crashed"].any(axis=-1)).all()
+        slots = episodes["vehicle_crashed"]
+        np.testing.assert_array_equal(episodes["any_crash"], slots.any(axis=-1))
+        assert (slots[..., :k] >= episodes["crashed"]).all()  # a crashed receiver's own slot
         assert ((1 <= episodes["length"]) & (episodes["length"] <= sc.MAX_EPISODE_STEPS)).all()
+        # Actions are recorded while the episode runs (until its last receiver is done).
+        played = (episodes["actions"] >= 0).all(axis=-1).sum(axis=-1)
+        np.testing.assert_array_equal(played, episodes["length"].max(axis=-1))
         np.testing.assert_allclose(episodes["team_return"], episodes["return"].sum(axis=-1),
                                    rtol=1e-5)
-        assert 0.0 <= summarise(episodes)["merge_rate"] <= 1.0
+        figures = summarise(episodes, layout)
+        assert 0.0 <= figures["merge_rate"] <= 1.0
+        assert figures["receivers_crashed"] + figures["senders_crashed"] + figures[
+            "humans_crashed"] == pytest.approx(slots.sum(axis=-1).mean())
+        assert len(figures["slot_crash_rate"]) == len(slot_names(layout)) == layout.num_vehicles
+    # Untrained receivers crash, and into others: some senders' or humans' slots crash too.
+    assert nominal["crashed"].any() and nominal["vehicle_crashed"][..., k:].any()
     # The same seed's runs of one scenario evaluate alike, from the same starts.
     again, _ = evaluator(state.params, env_params)
     np.testing.assert_array_equal(again["return"], nominal["return"])
+
+
+REPLAYED_CASES = (0, 13, 26, 39)  # of two_by_two's 40: each of AV 2's intents once
+
+
+def test_policy_sees_in_highway_env_what_it_sees_in_jax(tiny, tiny_evaluation):
+    """At every replayed start (nominal and jittered, sharing on and off), highway-env's
+    observation as the policy takes it (`policy_inputs`) is the JAX env's from the same
+    start, intent columns included, within 1e-6 (float32 rounding: 1.2e-7 measured), and
+    its action masks are the JAX env's."""
+    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+
+    trainer = tiny[0]
+    evaluator, env = tiny_evaluation[0], trainer.env
+    reference = MultiAgentMergeEnv(env.layout)
+    filled = 0
+    for sharing in (True, False):
+        episodes = evaluator.start_episodes(sharing, num_starts=1)
+        for c in REPLAYED_CASES:
+            for episode in episodes[c]:
+                obs, info = reference.reset(options={"episode": episode})
+                inputs, mask = policy_inputs(obs, info["avail_actions"], env.obs_shape)
+                want, state = env.reset_to(episode)
+                np.testing.assert_allclose(inputs, want, atol=1e-6)
+                np.testing.assert_array_equal(mask, env.avail_actions(state))
+                assert sharing or not inputs[..., 5:].any()
+                filled += bool(inputs[..., 5:].any())
+    assert filled == 2 * len(REPLAYED_CASES)  # with sharing, a sender's row carries its intent
+    with pytest.raises(ValueError, match=r"trained on \(5, 9\)"):
+        policy_inputs(obs, info["avail_actions"], (5, 9))
+    reference.close()
+
+
+def test_replay_in_highway_env_is_the_jax_evaluation(tiny, tiny_evaluation):
+    """Seed 0's runs (with and without sharing) replayed in highway-env from the JAX
+    evaluation's starts (4 cases, nominal and jittered) take the same actions and crash
+    the same vehicles. Returns agree within 1e-3: float32 JAX against float64 highway-env
+    differ by at most 3.1e-5 over the 160 episodes of these runs' 40 cases (measured), and a
+    discrete event (a crash, a merge) moves a return by 0.1 or more."""
+    trainer, _, _, _, state, _ = tiny
+    evaluator, nominal, jittered = tiny_evaluation
+    runs = [0, 2]  # seed 0 with sharing, seed 0 without
+    episodes = [[e for c in REPLAYED_CASES
+                 for e in evaluator.start_episodes(SHARING[r], num_starts=1)[c]] for r in runs]
+    params = jax.tree.map(lambda x: x[np.array(runs)], state.params)
+    replayed = reference_episodes(trainer, params, episodes)
+    assert replayed["simulated_steps"] == int(replayed["length"].max(axis=-1).sum())
+    cases = np.array(REPLAYED_CASES)
+    for key in ("return", "crashed", "merged", "length", "vehicle_crashed", "any_crash",
+                "actions"):
+        jax_values = np.stack([nominal[key][runs][:, cases], jittered[key][runs][:, cases, 0]],
+                              axis=2)  # (runs, cases, 2 starts, ...), the replay's order
+        jax_values = jax_values.reshape(len(runs), -1, *jax_values.shape[3:])
+        if key == "return":
+            np.testing.assert_allclose(replayed[key], jax_values, atol=1e-3)
+        else:
+            np.testing.assert_array_equal(replayed[key], jax_values, err_msg=key)
+    assert replayed["vehicle_crashed"].any()
 
 
 # ------------------------------------------------------------------ learning: a stand-in
@@ -360,8 +441,12 @@ def test_preset_registry_and_round_trip():
 @pytest.mark.parametrize("argv, message", [
     (["--layout", "nowhere"], "is not a layout; choose one of paper, two_by_two"),
     (["--layout", "two_by_two", "--preset", "fast"], "drop --preset"),
+    (["--layout", "two_by_two", "--eval-starts", "2", "--reference-starts", "3"],
+     "--reference-starts 3 replays jittered starts of the JAX evaluation, which has "
+     "--eval-starts 2"),
+    (["--reference-starts", "1"], "cross-checked on its nominal starts only"),
 ])
-def test_cli_rejects_an_unknown_layout_in_one_line(argv, message, capsys, tmp_path):
+def test_cli_rejects_bad_layout_arguments_in_one_line(argv, message, capsys, tmp_path):
     assert dqn.main([*argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
@@ -371,7 +456,8 @@ def test_cli_trains_and_evaluates_a_layout(tmp_path):
     out = tmp_path / "run"
     assert dqn.main(["--layout", "two_by_two", "--mixer", "vdn", "--n-envs", "8",
                      "--total-steps", "64", "--seeds", "1", "--sharing", "on",
-                     "--eval-starts", "0", "--no-compile-cache", "--progress-reports", "1",
+                     "--eval-starts", "0", "--no-reference", "--no-compile-cache",
+                     "--progress-reports", "1",
                      "--out", str(out)]) == 0
     config = json.loads((out / "config.json").read_text())["learner"]
     assert (config["algorithm"], config["layout"], config["mixer"]) == ("mapqn", "two_by_two",
@@ -379,5 +465,6 @@ def test_cli_trains_and_evaluates_a_layout(tmp_path):
     evaluation = json.loads((out / "eval.json").read_text())
     assert len(evaluation["cases"]) == 40 and list(evaluation["summary"]) == ["sharing"]
     assert set(evaluation["summary"]["sharing"]) == {"nominal"}
+    assert "reference" not in evaluation  # --no-reference
     checkpoint = load_checkpoint(out / "checkpoint.msgpack")
     assert isinstance(checkpoint.config, MAPQNConfig) and checkpoint.obs_dim == 5 * 10 + 2

@@ -116,3 +116,29 @@ def test_a_layout_without_senders_and_one_with_fixed_intents():
         _, state = env.reset(jax.random.key(seed), env.default_params)
         assert int(state.intent[0]) == sc.INTENT_ID["SLOWER"]
         assert float(state.trigger_x[0]) == 190.0
+
+
+def test_start_episode_is_the_jittered_start_as_an_episode():
+    """`start_episode` is `jittered_start`'s start as a `layout.Episode` (what highway-env's
+    reference replays): `reset_to` of it gives the jitted start's vehicles up to float32
+    rounding of the positions (XLA sums the jitted start in another order: 1 ulp, at most
+    3.1e-5 m over 200 starts, measured; the tolerance is 6x that, far below a car length)
+    and the same speeds (equal in all 200), and without jitter it is the layout's nominal
+    episode."""
+    intents, triggers = ("LANE_LEFT", "FASTER"), (250.0, 190.0)
+    ids = jnp.array([sc.INTENT_ID[name] for name in intents])
+    params = ENV.default_params
+    start = jax.jit(ENV.jittered_start)
+    nominal = ENV.layout.nominal(intents, triggers, sharing=True)
+    for seed in range(4):
+        key = jax.random.key(seed)
+        episode = ENV.start_episode(key, intents, triggers, sharing=True)
+        assert episode.longitudinal != nominal.longitudinal  # the humans are jittered
+        _, want = start(key, ids, jnp.array(triggers), params)
+        _, got = ENV.reset_to(episode)
+        np.testing.assert_allclose(got.vehicles.position, want.vehicles.position, atol=2e-4)
+        np.testing.assert_array_equal(got.vehicles.speed, want.vehicles.speed)
+        np.testing.assert_array_equal(got.vehicles.lane, want.vehicles.lane)
+        np.testing.assert_array_equal(got.intent, want.intent)
+        np.testing.assert_array_equal(got.trigger_x, want.trigger_x)
+    assert ENV.start_episode(key, intents, triggers, True, jitter=False) == nominal

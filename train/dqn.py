@@ -14,13 +14,17 @@ Every run (a seed in a scenario) is trained by the same jitted, vmapped scan (th
 `--layout` other than `paper` (the default: the paper's single receiver) trains a layout's
 receivers with the multi-agent PQN (`train.agents.mapqn`, its `mapqn` preset, `--mixer`) on
 `jaxmerge.multi_agent.MultiAgentMerge`; its eval.json is `train.agents.mapqn.evaluate.
-evaluate_runs`' (greedy episodes per senders' case, `--eval-starts` jittered starts each;
-there is no highway-env cross-check). docs/multi_agent_learning.md.
+evaluate_runs`' (greedy episodes per senders' case, `--eval-starts` jittered starts each,
+who crashed), with the same policies replayed in highway-env's multi-agent reference for
+each scenario's first `--reference-seeds` seeds (default 2) from each case's nominal start
+and its first `--reference-starts` jittered ones (`train.agents.mapqn.reference`).
+docs/multi_agent_learning.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -38,10 +42,34 @@ from train.experiment import (
     write_json,
 )
 
-__all__ = ["build_parser", "main", "parse_seeds", "check_writable", "run_layout"]
+__all__ = ["build_parser", "main", "parse_seeds", "check_writable", "run_layout",
+           "reference_settings", "learner_value"]
 
 SHARING_CHOICES = {"on": (True,), "off": (False,), "both": (True, False)}
 SINGLE_AGENT_LAYOUT = "paper"
+# highway-env steps a layout at ~15-50 env steps/s here: its cross-check replays few runs.
+LAYOUT_REFERENCE_SEEDS = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerDefault:
+    """The default of an option that depends on the learner: `single` for the paper's
+    receiver, `layout` with `--layout` (argparse keeps a default that is not a string as it
+    is; `learner_value` picks)."""
+
+    single: int | None
+    layout: int | None
+
+    def __str__(self) -> str:
+        single = "all" if self.single is None else self.single
+        return f"{single}; {self.layout} with --layout"
+
+
+def learner_value(value, multi: bool):
+    """An option's value: the given one, or its `LearnerDefault` for this learner."""
+    if isinstance(value, LearnerDefault):
+        return value.layout if multi else value.single
+    return value
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -115,9 +143,14 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
                         help="jittered starts per case and run in the evaluation (0: none)")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the evaluation in the highway-env reference simulator")
-    parser.add_argument("--reference-seeds", type=_count_or_all, default=reference_seeds,
+    parser.add_argument("--reference-seeds", type=_count_or_all,
+                        default=LearnerDefault(reference_seeds, LAYOUT_REFERENCE_SEEDS),
                         help="cross-check in highway-env the runs of each scenario's first N "
-                             "seeds ('all': every run; ~2 s per run on this CPU)")
+                             "seeds ('all': every run; ~2 s per run on this CPU for the "
+                             "paper's receiver, 10-60 s per run and layout)")
+    parser.add_argument("--reference-starts", type=_non_negative, default=0,
+                        help="with --layout: also replay in highway-env the first N jittered "
+                             "starts of each case (at most --eval-starts)")
     add_compile_cache_arguments(parser)
 
 
@@ -175,11 +208,25 @@ def multi_agent(args: argparse.Namespace) -> bool:
         raise ValueError(f"--layout {layout!r} is not a layout; choose one of "
                          f"{', '.join(LAYOUTS)}")
     if layout == SINGLE_AGENT_LAYOUT:
+        if getattr(args, "reference_starts", 0):
+            raise ValueError("--reference-starts replays a layout's jittered starts; the "
+                             "paper's receiver is cross-checked on its nominal starts only")
         return False
     if args.preset != agents.DEFAULT_PRESET:
         raise ValueError(f"--preset {args.preset} trains the paper's single receiver; "
                          f"--layout {args.layout} uses the multi-agent PQN (drop --preset)")
+    if not args.no_reference and args.reference_starts > args.eval_starts:
+        raise ValueError(f"--reference-starts {args.reference_starts} replays jittered starts "
+                         f"of the JAX evaluation, which has --eval-starts {args.eval_starts}")
     return True
+
+
+def reference_settings(args: argparse.Namespace) -> dict:
+    """`run_layout`'s highway-env replay settings from the arguments: "reference" (on unless
+    --no-reference), "reference_seeds", "reference_starts"."""
+    return {"reference": not args.no_reference,
+            "reference_seeds": learner_value(args.reference_seeds, True),
+            "reference_starts": args.reference_starts}
 
 
 def config_from_args(args: argparse.Namespace) -> agents.AgentConfig:
@@ -211,7 +258,7 @@ def experiment_from_args(args: argparse.Namespace) -> ExperimentConfig:
     # The multi-agent learner's evaluation is its own (`evaluate_multi_agent`), after training.
     evaluation = None if args.no_eval or multi_agent(args) else EvalConfig(
         num_starts=args.eval_starts, reference=not args.no_reference,
-        reference_seeds=args.reference_seeds)
+        reference_seeds=learner_value(args.reference_seeds, False))
     return ExperimentConfig(learner=config, seeds=args.seeds, sharing=SHARING_CHOICES[args.sharing],
                             out=out, evaluation=evaluation,
                             progress_reports=args.progress_reports)
@@ -231,14 +278,16 @@ def main(argv: list[str] | None = None) -> int:
         result = run_experiment(experiment, log=log)
         return 0 if result.status == "complete" else 130
     result, _ = run_layout(experiment, args.layout, None if args.no_eval else args.eval_starts,
-                           log)
+                           log, **reference_settings(args))
     return 0 if result.status == "complete" else 130
 
 
-def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None, log=print):
+def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None, log=print,
+               **reference):
     """Train a layout's runs (`run_experiment` on `MultiAgentMerge`) and, unless `num_starts`
-    is None, evaluate them (`evaluate_multi_agent`). Returns (the `ExperimentResult`, the
-    evaluation dict or None: nothing trained, or the evaluation interrupted by Ctrl-C)."""
+    is None, evaluate them (`evaluate_multi_agent`; `reference`: its highway-env replay's
+    settings, `reference_settings`). Returns (the `ExperimentResult`, the evaluation dict or
+    None: nothing trained, or the evaluation interrupted by Ctrl-C)."""
     from jaxmerge.multi_agent import MultiAgentMerge
 
     env = MultiAgentMerge(LAYOUTS[layout])
@@ -247,7 +296,8 @@ def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None
     if result.params is not None and num_starts is not None:
         start = time.perf_counter()
         try:
-            evaluation = evaluate_multi_agent(experiment, env, result, num_starts, log)
+            evaluation = evaluate_multi_agent(experiment, env, result, num_starts, log,
+                                              **reference)
         except KeyboardInterrupt:
             log("evaluation interrupted; the checkpoint and metrics are kept")
             result.status += ", evaluation interrupted"
@@ -256,8 +306,9 @@ def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None
 
 
 def evaluate_multi_agent(experiment: ExperimentConfig, env, result, num_starts: int,
-                         log) -> dict:
-    """The multi-agent runs' greedy evaluation, written to eval.json, summarised and
+                         log, **reference) -> dict:
+    """The multi-agent runs' greedy evaluation (and, with `reference`'s settings, its
+    highway-env replay: `evaluate_runs`' keywords), written to eval.json, summarised and
     returned."""
     from train.agents.mapqn.evaluate import evaluate_runs, format_summary
     from train.agents.mapqn.train import Trainer
@@ -266,7 +317,8 @@ def evaluate_multi_agent(experiment: ExperimentConfig, env, result, num_starts: 
     trainer = Trainer(experiment.learner, env)
     env_params = stack_trees([default_run_params(env, run) for run in result.runs])
     log(f"evaluating the greedy policies ({num_starts} jittered starts per case) ...")
-    evaluation = evaluate_runs(trainer, result.params, env_params, result.runs, num_starts)
+    evaluation = evaluate_runs(trainer, result.params, env_params, result.runs, num_starts,
+                               progress=log, **reference)
     evaluation["status"] = result.status
     write_json(experiment.out / "eval.json", evaluation)
     log(format_summary(evaluation))

@@ -32,6 +32,7 @@ from train import reproduce
 from train.agents.mapqn.config import MIXERS
 from train.dqn import (
     SINGLE_AGENT_LAYOUT,
+    _count_or_all,
     _non_negative,
     _positive,
     add_compile_cache_arguments,
@@ -41,6 +42,12 @@ from train.dqn import (
 DEFAULT_LAYOUTS = ("two_by_two", "one_by_three", "dense")
 PAPER_SUMMARIES = (Path("train/results/main-job-planner-20seeds/summary.json"),
                    Path("train/results/summary.json"))
+
+
+def _seeds_or_all(text: str) -> str:
+    """--reference-seeds as given, checked as `train.reproduce` checks it."""
+    _count_or_all(text)
+    return text
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,6 +68,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-starts", type=_non_negative, default=None,
                         help="jittered starts per case (default: train.reproduce's)")
     parser.add_argument("--mixer", choices=MIXERS, default="independent")
+    parser.add_argument("--reference-seeds", type=_seeds_or_all, default=None,
+                        help="replay in highway-env the runs of each scenario's first N seeds "
+                             "('all': every run; default: train.reproduce --layout's)")
+    parser.add_argument("--reference-starts", type=_non_negative, default=None,
+                        help="and the first N jittered starts of each case (default: "
+                             "train.reproduce's)")
+    parser.add_argument("--no-reference", action="store_true",
+                        help="no highway-env replay")
     parser.add_argument("--out", type=Path, default=reproduce.LAYOUT_OUT,
                         help="the folder of the layouts' folders and of the summary")
     parser.add_argument("--from-runs", action="store_true",
@@ -80,9 +95,14 @@ def reproduce_argv(args: argparse.Namespace, layout: str) -> list[str]:
     argv = ["--layout", layout, "--seeds", ",".join(str(s) for s in args.seeds),
             "--out", str(args.out / layout), "--mixer", args.mixer]
     for flag, value in (("--n-envs", args.n_envs), ("--total-steps", args.total_steps),
-                        ("--eval-starts", args.eval_starts)):
+                        ("--eval-starts", args.eval_starts),
+                        ("--reference-starts", args.reference_starts)):
         if value is not None:
             argv += [flag, str(value)]
+    if args.reference_seeds is not None:
+        argv += ["--reference-seeds", args.reference_seeds]
+    if args.no_reference:
+        argv.append("--no-reference")
     argv += ["--compile-cache", str(args.compile_cache)]
     if args.no_compile_cache:
         argv.append("--no-compile-cache")

@@ -11,7 +11,13 @@ results folder:
                  seeds), the merge rate, and the sharing effect (with minus without, its CI;
                  P(with > without)), all on the nominal start; the jittered starts' return
                  and crash share beside them; then per intent of each sender (the cases in
-                 which that sender has that intent) and over all cases (the mean row)
+                 which that sender has that intent) and over all cases (the mean row);
+                 then who crashes (where eval.json has it: per case with a crash, the
+                 crashed receivers, senders and humans per episode and the slots that
+                 crashed) and the same policies in highway-env (where eval.json has its
+                 "reference": per case, both simulators' returns on the replayed runs,
+                 their largest difference, the episodes with the same actions, and who
+                 crashed in each)
     table.csv    the same figures, one row per case, group and the mean row
     summary.json the rows, groups, mean row, timing and settings
     learning_curves.png  training return and crash rate, mean over seeds per scenario
@@ -36,6 +42,8 @@ from train.evaluation import mean_se
 
 SCENARIOS = ("sharing", "no_sharing")
 METRICS = ("return", "merged", "receiver_crash", "any_crash")
+GROUPS = ("receivers", "senders", "humans")  # `train.agents.mapqn.evaluate.GROUPS`
+SCENARIO_NAMES = {"sharing": "sharing", "no_sharing": "no sharing"}  # eval.json's summary keys
 
 
 def per_seed(evaluation: dict[str, Any], kind: str = "nominal") -> dict[str, dict[str, np.ndarray]]:
@@ -229,6 +237,118 @@ def markdown(rows: list[dict], groups: list[dict], mean: dict, title: str,
     return "\n".join(text + notes)
 
 
+def who_crashes(evaluation: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per case and scenario in which some vehicle crashed (nominal or jittered starts),
+    from eval.json's "per_run_case" ("slot_crash", "{group}_crashed") and "slots": per kind
+    of start, the mean over seeds of the crashed receivers / senders / humans per episode
+    (`{kind}_{group}_crashed`) and each crashed slot's share ({name: share}: of seeds on the
+    nominal start, of all episodes on the jittered ones). [] for an eval.json without them."""
+    per_kind = evaluation["per_run_case"]
+    if "slot_crash" not in per_kind["nominal"]:
+        return []
+    sharing = np.array([bool(run["sharing"]) for run in evaluation["runs"]])
+    names = evaluation["slots"]
+    rows = []
+    for c, label in enumerate(evaluation["cases"]):
+        for name, mask in (("sharing", sharing), ("no_sharing", ~sharing)):
+            if not mask.any():
+                continue
+            row: dict[str, Any] = {"case": label, "scenario": name}
+            for kind, figures in per_kind.items():
+                slots = np.asarray(figures["slot_crash"], np.float64)[mask, c].mean(axis=0)
+                row[f"{kind}_slots"] = {n: float(v) for n, v in zip(names, slots, strict=True)
+                                        if v > 0}
+                for group in GROUPS:
+                    row[f"{kind}_{group}_crashed"] = float(
+                        np.asarray(figures[f"{group}_crashed"], np.float64)[mask, c].mean())
+            if any(row[f"{kind}_slots"] for kind in per_kind):
+                rows.append(row)
+    return rows
+
+
+def reference_rows(evaluation: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per kind of start, case (then "all cases") and scenario, the highway-env replay's
+    `train.agents.mapqn.reference.compare` figures with "kind", "case" and "scenario"; []
+    for an eval.json without a "reference"."""
+    check = evaluation.get("reference")
+    if not check:
+        return []
+    summary = {name: check["summary"][SCENARIO_NAMES[name]] for name in SCENARIOS
+               if SCENARIO_NAMES[name] in check["summary"]}
+    rows = []
+    for kind in next(iter(summary.values())):
+        for label in [*evaluation["cases"], "all cases"]:
+            for name, kinds in summary.items():
+                figures = kinds[kind]
+                f = figures["all"] if label == "all cases" else figures["per_case"][label]
+                rows.append({"kind": kind, "case": label, "scenario": name, **f})
+    return rows
+
+
+def _slots(shares: dict[str, float], pct: bool) -> str:
+    if not shares:
+        return "none"
+    return ", ".join(f"{n} {100 * v:.0f} %" if pct else f"{n} ({v})"
+                     for n, v in sorted(shares.items(), key=lambda item: -item[1]))
+
+
+def _counts(row: dict[str, Any], prefix: str) -> str:
+    return " / ".join(f"{row[f'{prefix}_{g}_crashed']:.2f}" for g in GROUPS)
+
+
+def crash_markdown(who: list[dict], kinds: list[str]) -> list[str]:
+    """table.md's "who crashes" section."""
+    lines = ["### Who crashes (JAX evaluation)", ""]
+    if not who:
+        return lines + ["No vehicle crashed in any episode of the evaluation.", ""]
+    head = ["senders' case", "scenario"]
+    for kind in kinds:
+        head += [f"{kind}: crashed receivers / senders / humans per episode",
+                 f"{kind}: slots that crashed"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in who:
+        cells = [r["case"], SCENARIO_NAMES[r["scenario"]]]
+        for kind in kinds:
+            cells += [_counts(r, kind), _slots(r[f"{kind}_slots"], pct=True)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + ["", "The cases in which some vehicle crashed. Crashed per episode: the mean "
+                        "over seeds of the number of the group's vehicles that crashed (a "
+                        "collision crashes both of its vehicles). Slots: each crashed "
+                        "vehicle's share of the seeds (nominal start) or of all episodes "
+                        "(jittered starts); receivers, senders and humans are numbered in "
+                        "the layout's order.", ""]
+
+
+def reference_markdown(rows: list[dict], check: dict[str, Any]) -> list[str]:
+    """table.md's highway-env section."""
+    lines = ["### The same policies in highway-env", "",
+             f"Runs {check['runs']} (each scenario's first {check['seeds'] or 'all'} seeds, "
+             f"`--reference-seeds`) replayed in highway-env's multi-agent reference from each "
+             f"case's nominal start and its first {check['num_starts']} jittered starts "
+             f"(`--reference-starts`), greedy on highway-env's own observations: "
+             f"{check['simulated_steps']} highway-env steps in {check['seconds']:.0f} s. "
+             f"Largest |JAX - highway-env| of a receiver's return: "
+             f"{check['max_abs_return_diff']:.2e}; same actions in "
+             f"{100 * check['same_actions']:.1f} % of the episodes.", ""]
+    head = ["start", "senders' case", "scenario", "episodes", "return JAX", "highway-env",
+            "max abs JAX - HE", "same actions %", "any crash % JAX / HE",
+            "crashed r / s / h per episode, JAX", "highway-env", "slots crashed, JAX (episodes)",
+            "highway-env (episodes)"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lines.append("| " + " | ".join([
+            r["kind"], r["case"], SCENARIO_NAMES[r["scenario"]], str(r["episodes"]),
+            f"{r['jax_return']:.3f}", f"{r['reference_return']:.3f}",
+            f"{r['max_abs_return_diff']:.2e}", f"{100 * r['same_actions']:.0f}",
+            f"{100 * r['jax_any_crash_rate']:.0f} / {100 * r['reference_any_crash_rate']:.0f}",
+            _counts(r, "jax"), _counts(r, "reference"),
+            _slots(r["jax_crashed_slots"], pct=False),
+            _slots(r["reference_crashed_slots"], pct=False)]) + " |")
+    return lines + ["", "Return: the mean over the replayed runs, starts and receivers of a "
+                        "receiver's return, in each simulator from the same starts. Same "
+                        "actions: every receiver's action at every step equal in both.", ""]
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
     keys = list(dict.fromkeys(k for row in rows for k in row))
     with path.open("w", newline="") as f:
@@ -285,7 +405,13 @@ def write_layout_results(out: Path, evaluation: dict[str, Any], cases: list[tupl
              f"({timing.get('env_steps_per_s', float('nan')):,.0f} env steps/s over all "
              f"runs); evaluation: {timing.get('eval_s', float('nan')):.1f} s",
              f"- status: {status}", ""]
-    text = markdown(rows, groups, mean, title, notes)
+    who, checked = who_crashes(evaluation), reference_rows(evaluation)
+    sections = []
+    if "slot_crash" in evaluation["per_run_case"]["nominal"]:
+        sections += crash_markdown(who, list(evaluation["per_run_case"]))
+    if checked:
+        sections += reference_markdown(checked, evaluation["reference"])
+    text = markdown(rows, groups, mean, title, sections + notes)
     (out / "table.md").write_text(text)
     write_csv(out / "table.csv", [*rows, *groups, mean])
     labelled = [*rows, *groups, mean]
@@ -302,7 +428,7 @@ def write_layout_results(out: Path, evaluation: dict[str, Any], cases: list[tupl
     (out / "summary.json").write_text(json.dumps(_json_ready({
         **(extra or {}), "title": title, "status": status, "timing": timing,
         "cases": [r["case"] for r in rows], "rows": rows, "groups": groups,
-        "aggregate": mean,
+        "aggregate": mean, "who_crashes": who, "reference": checked,
         "statistics": {"confidence": stats.CONFIDENCE, "n_resamples": stats.N_RESAMPLES,
                        "seed": stats.SEED, "over": "seeds (runs) per scenario",
                        "start": "nominal (jittered_* keys: the jittered starts)"},

@@ -32,10 +32,12 @@ worth to a receiver that plans) and, with --specialists, the specialists' return
 multi-agent layout of `jaxmerge.layout.LAYOUTS`: its receivers trained by the multi-agent PQN
 (`mapqn` preset, `--mixer`) as `python -m train.dqn --layout` trains them (`train.dqn.
 run_layout`), both scenarios x `--seeds` in one program, evaluated on every senders' case of
-the layout (nominal and jittered starts), and written to `--out` (default
-`train/results/layouts/<NAME>/`) as `train.layout_results` describes: table.md, table.csv,
-summary.json, learning_curves.png, sharing_effect.png and training/. There is no
-highway-env cross-check, yardstick or specialists there.
+the layout (nominal and jittered starts), the runs of each scenario's first
+`--reference-seeds` seeds (default 2) replayed in highway-env's multi-agent reference (each
+case's nominal start and its first `--reference-starts` jittered ones), and written to
+`--out` (default `train/results/layouts/<NAME>/`) as `train.layout_results` describes:
+table.md, table.csv, summary.json, learning_curves.png, sharing_effect.png and training/.
+There is no yardstick or specialists there.
 """
 
 from __future__ import annotations
@@ -60,7 +62,9 @@ from train.dqn import (
     add_common_arguments,
     check_writable,
     config_from_args,
+    learner_value,
     multi_agent,
+    reference_settings,
     run_layout,
     setup_compile_cache,
 )
@@ -778,7 +782,8 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
         setup_compile_cache(args, log=log)
         exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
                                out=out / "training", evaluation=None)
-        result, evaluation = run_layout(exp, args.layout, args.eval_starts, log)
+        result, evaluation = run_layout(exp, args.layout, args.eval_starts, log,
+                                        **reference_settings(args))
         if evaluation is None:
             print("no evaluation (interrupted): no table written", file=sys.stderr)
             return 130
@@ -831,7 +836,8 @@ def main(argv: list[str] | None = None) -> int:
                                out=out / "training",
                                evaluation=EvalConfig(num_starts=args.eval_starts,
                                                      reference=not args.no_reference,
-                                                     reference_seeds=args.reference_seeds))
+                                                     reference_seeds=learner_value(
+                                                         args.reference_seeds, False)))
         result = run_experiment(exp, log=lambda line: print(line, flush=True))
         if result.evaluation is None:
             print("no evaluation (interrupted): no table written", file=sys.stderr)

@@ -10,28 +10,59 @@ actions, receivers IDLE once inactive (as in training), `MAX_EPISODE_STEPS` step
 Per episode and receiver: "return" (its rewards summed while active: up to and including
 its own terminal step or the episode's end), "length" (its active steps), "crashed" (it
 crashed), "merged" (merge success: it ended, at its last active step, on a highway lane,
-lane 0 or 1 of a-b, b-c or c-d, without crashing); per episode: "any_crash" (any vehicle,
-receiver, sender or human, crashed during the episode) and "team_return" (the receivers'
-returns summed).
+lane 0 or 1 of a-b, b-c or c-d, without crashing); per episode: "vehicle_crashed" (N,)
+(which vehicle slots crashed during the episode: receivers 0..K-1, senders K..K+M-1,
+humans after them, `road.vehicles` order; a collision crashes both of its vehicles),
+"any_crash" (any of them did), "team_return" (the receivers' returns summed) and "actions"
+(T, K) int8 (the receivers' actions applied at each policy step, IDLE once inactive, -1
+after the episode's end; T = `MAX_EPISODE_STEPS`).
 
 `evaluate_runs` also keeps, per start kind, each run's figures per case ("per_run_case"):
 (R, C) means over the case's receivers (and its jittered starts), which the confidence
-intervals over seeds of `python -m train.reproduce --layout` are computed from.
+intervals over seeds of `python -m train.reproduce --layout` are computed from, and who
+crashed (the crashed receivers, senders and humans per episode, and each slot's crash
+share). With `reference`, it also replays the same policies in highway-env
+(`train.agents.mapqn.reference`).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.layout import Episode
 from jaxmerge.layout_feasibility import case_label, sender_cases
 
 EVAL_SEED = 20230
 _HIGHWAY = np.isin(np.arange(sc.NUM_LANES), sc.HIGHWAY_LANE_IDS)
 PER_RECEIVER = ("return", "length", "crashed", "merged")
-PER_EPISODE = ("any_crash", "team_return")
+PER_EPISODE = ("vehicle_crashed", "any_crash", "team_return", "actions")
+GROUPS = ("receivers", "senders", "humans")  # the vehicle groups, in slot order
+
+
+def group_slices(layout) -> dict[str, slice]:
+    """The slots of each vehicle group: receivers, senders, humans (`road.vehicles` order)."""
+    k, c = layout.num_receivers, layout.num_controlled
+    return {"receivers": slice(0, k), "senders": slice(k, c),
+            "humans": slice(c, layout.num_vehicles)}
+
+
+def slot_names(layout) -> list[str]:
+    """(N,) a name per vehicle slot: "receiver 1".., "sender 1".., "human 1".. (1-based, as
+    the layout tables number the senders)."""
+    return [f"{group[:-1]} {i + 1}" for group, part in group_slices(layout).items()
+            for i in range(part.stop - part.start)]
+
+
+def crashed_by_group(vehicle_crashed: np.ndarray, layout) -> dict[str, np.ndarray]:
+    """{group: (...) the number of its vehicles that crashed} from (..., N) slot flags."""
+    return {group: np.sum(np.asarray(vehicle_crashed)[..., part], axis=-1)
+            for group, part in group_slices(layout).items()}
 
 
 def layout_cases(layout) -> tuple[list[str], np.ndarray, np.ndarray]:
@@ -48,34 +79,36 @@ def layout_cases(layout) -> tuple[list[str], np.ndarray, np.ndarray]:
 
 def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_STEPS):
     """One greedy episode of the K receivers from (obs (K, V, F), state), without reset
-    (unbatched; vmap it). Returns the module docstring's figures: (K,) per receiver, ()
-    per episode."""
+    (unbatched; vmap it). Returns the module docstring's figures: (K,) per receiver,
+    "vehicle_crashed" (N,), "actions" (max_steps, K), () per episode."""
     env, k = trainer.env, trainer.num_agents
 
     def body(carry, _):
         obs, state, active, totals = carry
         action = jnp.where(active, trainer.greedy_policy(params, obs, env.avail_actions(state)),
                            sc.ACTION_ID["IDLE"])
-        obs, state, reward, terminated, truncated, info = env.transition(state, action)
         episode_alive = jnp.any(active)
+        obs, state, reward, terminated, truncated, info = env.transition(state, action)
         on_highway = jnp.asarray(_HIGHWAY)[state.vehicles.lane[:k]]
         totals = {
             "return": totals["return"] + jnp.where(active, reward, 0.0),
             "length": totals["length"] + active.astype(jnp.int32),
             "crashed": totals["crashed"] | (active & info["crashed"]),
             "merged": jnp.where(active, on_highway & ~info["crashed"], totals["merged"]),
-            "any_crash": totals["any_crash"] | (episode_alive
-                                                & jnp.any(state.vehicles.crashed)),
+            "vehicle_crashed": totals["vehicle_crashed"] | (episode_alive
+                                                            & state.vehicles.crashed),
         }
         active = active & ~(terminated | truncated)
-        return (obs, state, active, totals), None
+        applied = jnp.where(episode_alive, action, -1).astype(jnp.int8)
+        return (obs, state, active, totals), applied
 
     totals = {"return": jnp.zeros((k,), jnp.float32), "length": jnp.zeros((k,), jnp.int32),
               "crashed": jnp.zeros((k,), bool), "merged": jnp.zeros((k,), bool),
-              "any_crash": jnp.asarray(False)}
-    (_, _, _, totals), _ = jax.lax.scan(body, (obs, state, jnp.ones((k,), bool), totals),
-                                        None, length=max_steps)
-    return {**totals, "team_return": jnp.sum(totals["return"])}
+              "vehicle_crashed": jnp.zeros(state.vehicles.crashed.shape, bool)}
+    (_, _, _, totals), actions = jax.lax.scan(
+        body, (obs, state, jnp.ones((k,), bool), totals), None, length=max_steps)
+    return {**totals, "any_crash": jnp.any(totals["vehicle_crashed"]),
+            "team_return": jnp.sum(totals["return"]), "actions": actions}
 
 
 class MultiAgentEvaluator:
@@ -91,11 +124,13 @@ class MultiAgentEvaluator:
         self.trainer, self.num_starts = trainer, num_starts
         env = trainer.env
         self.labels, intents, triggers = layout_cases(env.layout)
+        self.cases = sender_cases(env.layout)
         c, n = len(self.labels), num_starts
         # Episode order: the C nominal starts, then C x n jittered ones (case-major).
         case = np.concatenate([np.arange(c), np.repeat(np.arange(c), n)])
         jitter = jnp.asarray(np.concatenate([np.zeros(c, bool), np.ones(c * n, bool)]))
         keys = jax.random.split(jax.random.key(seed), case.shape[0])
+        self._keys = keys
         intents, triggers = jnp.asarray(intents[case]), jnp.asarray(triggers[case])
 
         def one_run(params, env_params):
@@ -121,59 +156,112 @@ class MultiAgentEvaluator:
                     for k, v in episodes.items()}
         return nominal, jittered
 
+    def start_episodes(self, sharing: bool, num_starts: int = 0) -> list[list[Episode]]:
+        """Per case (C lists), the `layout.Episode`s of its nominal start and of its first
+        `num_starts` jittered starts, the starts this evaluator plays (the same keys, through
+        `MultiAgentMerge.start_episode`), with sharing on or off: what highway-env's
+        reference replays (`train.agents.mapqn.reference`)."""
+        if not 0 <= num_starts <= self.num_starts:
+            raise ValueError(f"num_starts must be in 0..{self.num_starts}, got {num_starts}")
+        env, c = self.trainer.env, len(self.labels)
+        out = []
+        for i, case in enumerate(self.cases):
+            intents = [name for name, _ in case]
+            triggers = [trigger for _, trigger in case]
+            out.append([env.layout.nominal(intents, triggers, sharing)] + [
+                env.start_episode(self._keys[c + i * self.num_starts + j], intents, triggers,
+                                  sharing) for j in range(num_starts)])
+        return out
 
-def summarise(episodes: dict) -> dict[str, float]:
+
+def summarise(episodes: dict, layout=None) -> dict[str, Any]:
     """Means over every run, case, start and receiver (or episode): "return" (a receiver's),
     "team_return", "crash_rate" (a receiver's), "any_crash_rate" (an episode's),
-    "merge_rate" (a receiver's merge success)."""
-    return {"return": float(np.mean(episodes["return"])),
-            "team_return": float(np.mean(episodes["team_return"])),
-            "crash_rate": float(np.mean(episodes["crashed"])),
-            "any_crash_rate": float(np.mean(episodes["any_crash"])),
-            "merge_rate": float(np.mean(episodes["merged"]))}
+    "merge_rate" (a receiver's merge success); given the `layout`, also who crashed: the
+    mean number of crashed "receivers_crashed" / "senders_crashed" / "humans_crashed" per
+    episode and "slot_crash_rate" (N,), each slot's share of episodes in which it crashed."""
+    out: dict[str, Any] = {"return": float(np.mean(episodes["return"])),
+                           "team_return": float(np.mean(episodes["team_return"])),
+                           "crash_rate": float(np.mean(episodes["crashed"])),
+                           "any_crash_rate": float(np.mean(episodes["any_crash"])),
+                           "merge_rate": float(np.mean(episodes["merged"]))}
+    if layout is not None:
+        slots = np.asarray(episodes["vehicle_crashed"]).reshape(-1, layout.num_vehicles)
+        for group, crashed in crashed_by_group(slots, layout).items():
+            out[f"{group}_crashed"] = float(np.mean(crashed))
+        out["slot_crash_rate"] = slots.mean(axis=0).tolist()
+    return out
 
 
-def per_run_case(episodes: dict) -> dict[str, list]:
+def per_run_case(episodes: dict, layout=None) -> dict[str, list]:
     """Each run's figures per case, as (R, C) nested lists: "return" (the mean over
     receivers of a receiver's return), "merged" (the share of receivers that merged),
     "receiver_crash" (an episode in which a receiver crashed), "any_crash" (any vehicle),
-    "team_return"; over a jittered (R, C, n, ...) array also the mean over its n starts."""
+    "team_return"; given the `layout`, also "receivers_crashed" / "senders_crashed" /
+    "humans_crashed" (the number of crashed vehicles of the group per episode) and
+    "slot_crash" (R, C, N) (each slot's crash share); over a jittered (R, C, n, ...) array
+    each the mean over its n starts."""
     def case_mean(x, per_receiver: bool):
         x = np.asarray(x, np.float64)
         if per_receiver:
             x = x.mean(axis=-1)
         return x.reshape(x.shape[0], x.shape[1], -1).mean(axis=-1)
 
-    return {"return": case_mean(episodes["return"], True).tolist(),
-            "merged": case_mean(episodes["merged"], True).tolist(),
-            "receiver_crash": case_mean(np.any(episodes["crashed"], axis=-1), False).tolist(),
-            "any_crash": case_mean(episodes["any_crash"], False).tolist(),
-            "team_return": case_mean(episodes["team_return"], False).tolist()}
+    out = {"return": case_mean(episodes["return"], True).tolist(),
+           "merged": case_mean(episodes["merged"], True).tolist(),
+           "receiver_crash": case_mean(np.any(episodes["crashed"], axis=-1), False).tolist(),
+           "any_crash": case_mean(episodes["any_crash"], False).tolist(),
+           "team_return": case_mean(episodes["team_return"], False).tolist()}
+    if layout is not None:
+        slots = np.asarray(episodes["vehicle_crashed"], np.float64)
+        for group, crashed in crashed_by_group(slots, layout).items():
+            out[f"{group}_crashed"] = case_mean(crashed, False).tolist()
+        r, c, n = slots.shape[0], slots.shape[1], slots.shape[-1]
+        out["slot_crash"] = slots.reshape(r, c, -1, n).mean(axis=2).tolist()
+    return out
 
 
 def evaluate_runs(trainer, params, env_params, runs, num_starts: int = 16,
-                  seed: int = EVAL_SEED) -> dict:
+                  seed: int = EVAL_SEED, reference: bool = False,
+                  reference_seeds: int | None = None, reference_starts: int = 0,
+                  progress: Callable[[str], None] | None = None) -> dict:
     """The greedy evaluation of R runs as a JSON-ready dict (`python -m train.dqn --layout`'s
-    eval.json): the layout, the case labels, per run (its dict from `ExperimentConfig.runs`)
-    its `summarise` of the nominal and the jittered episodes, and per scenario ("sharing",
-    "no sharing") the summaries over its runs, overall and per case."""
+    eval.json): the layout, the case labels, the vehicle slots' names ("slots"), per run
+    (its dict from `ExperimentConfig.runs`) its `summarise` of the nominal and the jittered
+    episodes, per scenario ("sharing", "no sharing") the summaries over its runs, overall
+    and per case, and "per_run_case". With `reference`, also "reference": the runs of each
+    scenario's first `reference_seeds` seeds (None: every run) replayed in highway-env from
+    each case's nominal start and its first `reference_starts` jittered ones
+    (`reference.cross_check`; `progress` gets its progress lines)."""
+    from train.agents.mapqn.reference import cross_check  # it imports this module
+
+    layout = trainer.env.layout
     evaluator = MultiAgentEvaluator(trainer, num_starts, seed)
+    if reference and reference_starts > num_starts:
+        raise ValueError(f"--reference-starts {reference_starts} needs as many jittered "
+                         f"starts in the JAX evaluation (--eval-starts {num_starts})")
     nominal, jittered = evaluator(params, env_params)
     starts = {"nominal": nominal} if jittered is None else {"nominal": nominal,
                                                             "jittered": jittered}
     out = {"layout": trainer.config.layout, "cases": evaluator.labels,
-           "num_starts": num_starts, "seed": seed, "runs": [], "summary": {},
-           "per_run_case": {name: per_run_case(episodes) for name, episodes in starts.items()}}
+           "slots": slot_names(layout), "num_starts": num_starts, "seed": seed, "runs": [],
+           "summary": {},
+           "per_run_case": {name: per_run_case(episodes, layout)
+                            for name, episodes in starts.items()}}
     for r, run in enumerate(runs):
         out["runs"].append({**run, **{name: summarise({k: v[r] for k, v in episodes.items()})
                                       for name, episodes in starts.items()}})
     for sharing in dict.fromkeys(run["sharing"] for run in runs):
         mask = np.array([run["sharing"] == sharing for run in runs])
         out["summary"]["sharing" if sharing else "no sharing"] = {
-            name: {"all": summarise({k: v[mask] for k, v in episodes.items()}),
-                   "per_case": {label: summarise({k: v[mask][:, c] for k, v in episodes.items()})
+            name: {"all": summarise({k: v[mask] for k, v in episodes.items()}, layout),
+                   "per_case": {label: summarise({k: v[mask][:, c] for k, v in episodes.items()},
+                                                 layout)
                                 for c, label in enumerate(out["cases"])}}
             for name, episodes in starts.items()}
+    if reference:
+        out["reference"] = cross_check(evaluator, params, runs, nominal, jittered,
+                                       reference_seeds, reference_starts, progress)
     return out
 
 
@@ -187,5 +275,10 @@ def format_summary(evaluation: dict) -> str:
             lines.append(f"  {scenario:<10} {kind:<8} return per receiver {f['return']:6.3f}, "
                          f"merged {100 * f['merge_rate']:5.1f} %, receiver crash "
                          f"{100 * f['crash_rate']:5.1f} %, any crash "
-                         f"{100 * f['any_crash_rate']:5.1f} %")
+                         f"{100 * f['any_crash_rate']:5.1f} %; crashed per episode: "
+                         + ", ".join(f"{f[f'{g}_crashed']:.2f} {g}" for g in GROUPS))
+    if "reference" in evaluation:
+        from train.agents.mapqn.reference import format_check
+
+        lines.append(format_check(evaluation["reference"]))
     return "\n".join(lines)
