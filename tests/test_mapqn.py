@@ -20,7 +20,13 @@ from test_pqn import lambda_returns_by_loop, leaves_equal, run_slice
 from jaxmerge import scenario as sc
 from train import agents, dqn
 from train.agents.mapqn.config import MAPQNConfig
-from train.agents.mapqn.evaluate import MultiAgentEvaluator, slot_names, summarise
+from train.agents.mapqn.evaluate import (
+    PER_EPISODE,
+    PER_RECEIVER,
+    MultiAgentEvaluator,
+    slot_names,
+    summarise,
+)
 from train.agents.mapqn.losses import mixed_loss, mixed_targets
 from train.agents.mapqn.reference import policy_inputs, reference_episodes
 from train.agents.mapqn.train import Trainer, make_train
@@ -296,12 +302,11 @@ def test_replay_in_highway_env_is_the_jax_evaluation(tiny, tiny_evaluation):
     replayed = reference_episodes(trainer, params, episodes)
     assert replayed["simulated_steps"] == int(replayed["length"].max(axis=-1).sum())
     cases = np.array(REPLAYED_CASES)
-    for key in ("return", "crashed", "merged", "length", "vehicle_crashed", "any_crash",
-                "actions"):
+    for key in PER_RECEIVER + PER_EPISODE:
         jax_values = np.stack([nominal[key][runs][:, cases], jittered[key][runs][:, cases, 0]],
                               axis=2)  # (runs, cases, 2 starts, ...), the replay's order
         jax_values = jax_values.reshape(len(runs), -1, *jax_values.shape[3:])
-        if key == "return":
+        if key in ("return", "team_return"):
             np.testing.assert_allclose(replayed[key], jax_values, atol=1e-3)
         else:
             np.testing.assert_array_equal(replayed[key], jax_values, err_msg=key)

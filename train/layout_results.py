@@ -292,6 +292,10 @@ def _slots(shares: dict[str, float], pct: bool) -> str:
                      for n, v in sorted(shares.items(), key=lambda item: -item[1]))
 
 
+def _diff(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2e}"
+
+
 def _counts(row: dict[str, Any], prefix: str) -> str:
     return " / ".join(f"{row[f'{prefix}_{g}_crashed']:.2f}" for g in GROUPS)
 
@@ -327,11 +331,13 @@ def reference_markdown(rows: list[dict], check: dict[str, Any]) -> list[str]:
              f"case's nominal start and its first {check['num_starts']} jittered starts "
              f"(`--reference-starts`), greedy on highway-env's own observations: "
              f"{check['simulated_steps']} highway-env steps in {check['seconds']:.0f} s. "
-             f"Largest |JAX - highway-env| of a receiver's return: "
-             f"{check['max_abs_return_diff']:.2e}; same actions in "
-             f"{100 * check['same_actions']:.1f} % of the episodes.", ""]
+             f"Same actions in {100 * check['same_actions']:.1f} % of the episodes; largest "
+             f"|JAX - highway-env| of a receiver's return {check['max_abs_return_diff']:.2e}, "
+             f"{_diff(check['max_abs_return_diff_same_actions'])} in the episodes with the "
+             "same actions.", ""]
     head = ["start", "senders' case", "scenario", "episodes", "return JAX", "highway-env",
-            "max abs JAX - HE", "same actions %", "any crash % JAX / HE",
+            "same actions %", "max abs JAX - HE", "where the same actions",
+            "any crash % JAX / HE",
             "crashed r / s / h per episode, JAX", "highway-env", "slots crashed, JAX (episodes)",
             "highway-env (episodes)"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -339,14 +345,17 @@ def reference_markdown(rows: list[dict], check: dict[str, Any]) -> list[str]:
         lines.append("| " + " | ".join([
             r["kind"], r["case"], SCENARIO_NAMES[r["scenario"]], str(r["episodes"]),
             f"{r['jax_return']:.3f}", f"{r['reference_return']:.3f}",
-            f"{r['max_abs_return_diff']:.2e}", f"{100 * r['same_actions']:.0f}",
+            f"{100 * r['same_actions']:.0f}", f"{r['max_abs_return_diff']:.2e}",
+            _diff(r["max_abs_return_diff_same_actions"]),
             f"{100 * r['jax_any_crash_rate']:.0f} / {100 * r['reference_any_crash_rate']:.0f}",
             _counts(r, "jax"), _counts(r, "reference"),
             _slots(r["jax_crashed_slots"], pct=False),
             _slots(r["reference_crashed_slots"], pct=False)]) + " |")
     return lines + ["", "Return: the mean over the replayed runs, starts and receivers of a "
                         "receiver's return, in each simulator from the same starts. Same "
-                        "actions: every receiver's action at every step equal in both.", ""]
+                        "actions: every receiver's action at every step equal in both; where "
+                        "they are, the returns differ by float32 rounding only (the JAX "
+                        "evaluation's float32 against highway-env's float64).", ""]
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:

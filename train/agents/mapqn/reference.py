@@ -149,9 +149,11 @@ def compare(jax_episodes: dict, ref_episodes: dict, layout) -> dict[str, Any]:
     "crash_rate" (a receiver's), "any_crash_rate", "merge_rate", the mean number of crashed
     "receivers"/"senders"/"humans" per episode (`{sim}_{group}_crashed`) and
     "crashed_slots" ({slot name: episodes in which it crashed}, crashed slots only);
-    "max_abs_return_diff" (the largest |JAX - highway-env| of a receiver's return),
-    "same_actions" and "same_crashed_slots" (the shares of episodes in which every
-    receiver's action at every step, resp. the set of crashed slots, is the same)."""
+    "max_abs_return_diff" (the largest |JAX - highway-env| of a receiver's return) and
+    "max_abs_return_diff_same_actions" (the same over the episodes whose actions agree:
+    float32 against float64 alone; None if none agree), "same_actions" and
+    "same_crashed_slots" (the shares of episodes in which every receiver's action at every
+    step, resp. the set of crashed slots, is the same)."""
     names = slot_names(layout)
     count = int(np.asarray(ref_episodes["any_crash"]).size)
     out: dict[str, Any] = {"episodes": count}
@@ -166,12 +168,15 @@ def compare(jax_episodes: dict, ref_episodes: dict, layout) -> dict[str, Any]:
         out[f"{sim}_crashed_slots"] = {name: int(n) for name, n in zip(
             names, slots.sum(axis=0), strict=True) if n}
     diff = np.abs(np.asarray(jax_episodes["return"], np.float64)
-                  - np.asarray(ref_episodes["return"], np.float64))
+                  - np.asarray(ref_episodes["return"], np.float64)).reshape(count, -1)
     actions = [np.asarray(e["actions"]).reshape(count, -1) for e in (jax_episodes, ref_episodes)]
+    same = np.all(actions[0] == actions[1], axis=-1)
     slots = [np.asarray(e["vehicle_crashed"]).reshape(count, -1)
              for e in (jax_episodes, ref_episodes)]
     out.update({"max_abs_return_diff": float(diff.max()),
-                "same_actions": float(np.mean(np.all(actions[0] == actions[1], axis=-1))),
+                "max_abs_return_diff_same_actions": float(diff[same].max()) if same.any()
+                else None,
+                "same_actions": float(np.mean(same)),
                 "same_crashed_slots": float(np.mean(np.all(slots[0] == slots[1], axis=-1)))})
     return out
 
@@ -191,7 +196,8 @@ def cross_check(evaluator, params, runs: Sequence[dict], nominal: dict,
         num_starts: at most the evaluator's `num_starts`.
 
     Returns {"runs" (indices of the checked runs), "seeds", "num_starts", "simulated_steps",
-    "seconds", "max_abs_return_diff", "same_actions" (over every checked episode),
+    "seconds", "max_abs_return_diff", "max_abs_return_diff_same_actions", "same_actions"
+    (over every checked episode),
     "episodes": {"nominal", "jittered"}: the highway-env figures, lists (R', C, ...) and
     (R', C, num_starts, ...), "summary": per scenario ("sharing", "no sharing") and kind of
     start, `compare` over its checked runs, "all" and "per_case"}.
@@ -228,6 +234,9 @@ def cross_check(evaluator, params, runs: Sequence[dict], nominal: dict,
         "summary": {}}
     overall = [compare(pair["jax"], pair["reference"], layout) for pair in kinds.values()]
     out["max_abs_return_diff"] = max(f["max_abs_return_diff"] for f in overall)
+    agreeing = [f["max_abs_return_diff_same_actions"] for f in overall
+                if f["max_abs_return_diff_same_actions"] is not None]
+    out["max_abs_return_diff_same_actions"] = max(agreeing) if agreeing else None
     out["same_actions"] = float(np.average([f["same_actions"] for f in overall],
                                            weights=[f["episodes"] for f in overall]))
     sharing = np.array([bool(runs[r]["sharing"]) for r in checked])
@@ -240,9 +249,10 @@ def cross_check(evaluator, params, runs: Sequence[dict], nominal: dict,
                                                _take(pair["reference"], mask, i), layout)
                                 for i, label in enumerate(evaluator.labels)}}
             for kind, pair in kinds.items()}
-    say(f"highway-env replay: {out['simulated_steps']} steps in {seconds:.1f} s; max |JAX - "
-        f"highway-env| return {out['max_abs_return_diff']:.2e}, same actions in "
-        f"{100 * out['same_actions']:.1f} % of episodes")
+    say(f"highway-env replay: {out['simulated_steps']} steps in {seconds:.1f} s; same actions "
+        f"in {100 * out['same_actions']:.1f} % of episodes; max |JAX - highway-env| return "
+        f"{out['max_abs_return_diff']:.2e}, {_diff(out['max_abs_return_diff_same_actions'])} "
+        "where the actions are the same")
     return out
 
 
@@ -262,11 +272,17 @@ def format_check(check: dict[str, Any]) -> str:
             who = {sim: ", ".join(f"{f[f'{sim}_{g}_crashed']:.2f} {g}" for g in GROUPS)
                    for sim in ("jax", "reference")}
             lines.append(f"  {scenario:<10} {kind:<8} return JAX {f['jax_return']:6.3f} / "
-                         f"highway-env {f['reference_return']:6.3f} (max diff "
-                         f"{f['max_abs_return_diff']:.1e}, same actions "
-                         f"{100 * f['same_actions']:5.1f} %); crashed per episode: JAX "
-                         f"{who['jax']}; highway-env {who['reference']}")
+                         f"highway-env {f['reference_return']:6.3f} (same actions "
+                         f"{100 * f['same_actions']:5.1f} %, max diff "
+                         f"{f['max_abs_return_diff']:.1e}, "
+                         f"{_diff(f['max_abs_return_diff_same_actions'])} where the same); "
+                         f"crashed per episode: JAX {who['jax']}; highway-env "
+                         f"{who['reference']}")
     return "\n".join(lines)
+
+
+def _diff(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1e}"
 
 
 __all__ = ["policy_inputs", "replay", "reference_episodes",
