@@ -93,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def display_name(layout: str) -> str:
+    """A layout's name in the tables: the paper's, trained here by the multi-agent PQN, says so
+    (Table 1's row, from another learner, sits beside it)."""
+    return "paper (multi-agent PQN)" if layout == SINGLE_AGENT_LAYOUT else layout
+
+
 def reproduce_argv(args: argparse.Namespace, layout: str) -> list[str]:
     """`train.reproduce`'s arguments for one layout."""
     argv = ["--layout", layout, "--seeds", ",".join(str(s) for s in args.seeds),
@@ -174,7 +180,8 @@ def summary_markdown(lines: list[dict[str, Any]]) -> str:
         merged = ("n/a" if "sharing_merge_pct" not in line else
                   f"{line['sharing_merge_pct']:.1f} / {line['no_sharing_merge_pct']:.1f}")
         wall = line.get("wall_s")
-        cells = [line["layout"], f"{line['senders']} x {line['receivers']} ({line['humans']})",
+        cells = [display_name(line["layout"]),
+                 f"{line['senders']} x {line['receivers']} ({line['humans']})",
                  str(line["cases"]), str(line["seeds"]),
                  _with_ci(line, "sharing_reward_mean", ".3f"),
                  _with_ci(line, "no_sharing_reward_mean", ".3f"),
@@ -214,7 +221,7 @@ def write_summary(out: Path, layouts: list[dict[str, Any]], paper: dict[str, Any
     (out / "summary.md").write_text("\n".join(text) + "\n")
     (out / "summary.json").write_text(json.dumps(reproduce._json_ready(
         {"layouts": layouts, "paper": paper}), indent=2) + "\n")
-    effect_bars(out / "sharing_by_layout.png", [line["layout"] for line in lines],
+    effect_bars(out / "sharing_by_layout.png", [display_name(line["layout"]) for line in lines],
                 np.array([np.nan if line.get("effect_reward_diff") is None
                           else line["effect_reward_diff"] for line in lines], np.float64),
                 np.array([np.nan if line.get("effect_reward_diff_ci_low") is None
