@@ -153,6 +153,17 @@ def test_reproduce_rejects_bad_layout_arguments_in_one_line(argv, message, capsy
     assert err.count("\n") == 1 and message in err
 
 
+def test_driver_passes_the_highway_env_replay_settings_on():
+    args = layout_experiment.build_parser().parse_args(
+        ["--reference-seeds", "all", "--reference-starts", "2"])
+    argv = layout_experiment.reproduce_argv(args, "dense")
+    assert argv[argv.index("--reference-seeds") + 1] == "all"
+    assert argv[argv.index("--reference-starts") + 1] == "2" and "--no-reference" not in argv
+    default = layout_experiment.reproduce_argv(layout_experiment.build_parser().parse_args(
+        ["--no-reference"]), "dense")
+    assert "--reference-seeds" not in default and "--no-reference" in default
+
+
 def test_driver_rejects_an_unknown_layout(capsys, tmp_path):
     assert layout_experiment.main(["--layouts", "paper", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err

@@ -291,8 +291,8 @@ def test_replay_in_highway_env_is_the_jax_evaluation(tiny, tiny_evaluation):
     """Seed 0's runs (with and without sharing) replayed in highway-env from the JAX
     evaluation's starts (4 cases, nominal and jittered) take the same actions and crash
     the same vehicles. Returns agree within 1e-3: float32 JAX against float64 highway-env
-    differ by at most 3.1e-5 over the 160 episodes of these runs' 40 cases (measured), and a
-    discrete event (a crash, a merge) moves a return by 0.1 or more."""
+    differ by at most 1.4e-4 over all 160 episodes of these two runs (40 cases, nominal and
+    jittered; measured: every one with the same actions and crashed slots)."""
     trainer, _, _, _, state, _ = tiny
     evaluator, nominal, jittered = tiny_evaluation
     runs = [0, 2]  # seed 0 with sharing, seed 0 without

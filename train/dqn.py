@@ -147,7 +147,7 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
                         default=LearnerDefault(reference_seeds, LAYOUT_REFERENCE_SEEDS),
                         help="cross-check in highway-env the runs of each scenario's first N "
                              "seeds ('all': every run; ~2 s per run on this CPU for the "
-                             "paper's receiver, 10-60 s per run and layout)")
+                             "paper's receiver, 5-30 s per run and start with --layout)")
     parser.add_argument("--reference-starts", type=_non_negative, default=0,
                         help="with --layout: also replay in highway-env the first N jittered "
                              "starts of each case (at most --eval-starts)")

@@ -5,7 +5,8 @@
     python -m train.layout_experiment --from-runs                   # tables from finished folders
 
 Runs `python -m train.reproduce --layout NAME` for each layout (`--seeds` seeds x both
-scenarios, the `mapqn` preset) into `--out`/NAME, or with `--from-runs` reads the finished
+scenarios, the `mapqn` preset, and its highway-env replay: `--reference-seeds`,
+`--reference-starts`, `--no-reference`) into `--out`/NAME, or with `--from-runs` reads the finished
 folders' summary.json, and writes to `--out` (default `train/results/layouts/`):
 
     summary.md            per layout: the mean sharing effect over its cases (with minus

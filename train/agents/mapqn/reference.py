@@ -60,13 +60,14 @@ def policy_inputs(obs: Sequence[np.ndarray], avail: Sequence[Sequence[int]],
     return stacked, mask
 
 
-def replay(env, policy: Callable, params, episode: Episode,
+def replay(env, policy: Callable, params, episode: Episode, obs_shape: tuple[int, int],
            max_steps: int = sc.MAX_EPISODE_STEPS) -> dict[str, np.ndarray]:
     """One greedy episode in highway-env (`MultiAgentMergeEnv` `env`) from `episode`.
 
     Args:
         policy: `(params, obs (K, V, F), avail (K, A)) -> (K,)` greedy actions.
         params: one run's network parameters.
+        obs_shape: (V, F), a receiver's observation as the policy was trained on it.
 
     Returns the module docstring's figures: (K,) per receiver, "vehicle_crashed" (N,),
     "actions" (max_steps, K) int8 (-1 after the end), () per episode; and "steps", the
@@ -74,7 +75,6 @@ def replay(env, policy: Callable, params, episode: Episode,
     """
     k, n = env.layout.num_receivers, env.layout.num_vehicles
     obs, info = env.reset(options={"episode": episode})
-    obs_shape = (env.layout.observed_vehicles, obs[0].shape[-1])
     out = {"return": np.zeros(k), "length": np.zeros(k, np.int32),
            "crashed": np.zeros(k, bool), "merged": np.zeros(k, bool),
            "vehicle_crashed": np.zeros(n, bool),
@@ -129,7 +129,7 @@ def reference_episodes(trainer, params, episodes: Sequence[Sequence[Episode]],
     start = time.perf_counter()
     for r, run_episodes in enumerate(episodes):
         run_params = jax.tree.map(lambda x, r=r: x[r], host)
-        played = [replay(env, policy, run_params, episode, max_steps)
+        played = [replay(env, policy, run_params, episode, trainer.env.obs_shape, max_steps)
                   for episode in run_episodes]
         simulated += sum(p.pop("steps") for p in played)
         per_run.append({key: np.stack([p[key] for p in played]) for key in played[0]})
@@ -193,19 +193,15 @@ def cross_check(evaluator, params, runs: Sequence[dict], nominal: dict,
         params: every run's parameters, leaves (R, ...); runs: their R dicts ("seed",
             "sharing").
         nominal, jittered: the evaluator's output ({name: (R, C, ...)}, and (R, C, n, ...)).
-        num_starts: at most the evaluator's `num_starts`.
+        num_starts: at most the evaluator's `num_starts` (`start_episodes` checks).
 
     Returns {"runs" (indices of the checked runs), "seeds", "num_starts", "simulated_steps",
-    "seconds", "max_abs_return_diff", "max_abs_return_diff_same_actions", "same_actions"
-    (over every checked episode),
-    "episodes": {"nominal", "jittered"}: the highway-env figures, lists (R', C, ...) and
-    (R', C, num_starts, ...), "summary": per scenario ("sharing", "no sharing") and kind of
-    start, `compare` over its checked runs, "all" and "per_case"}.
+    "seconds"; over every checked episode "max_abs_return_diff",
+    "max_abs_return_diff_same_actions" and "same_actions"; "episodes": {"nominal",
+    "jittered"}, the highway-env figures, lists (R', C, ...) and (R', C, num_starts, ...);
+    "summary": per scenario ("sharing", "no sharing") and kind of start, `compare` over its
+    checked runs, "all" and "per_case"}.
     """
-    if not 0 <= num_starts <= evaluator.num_starts:
-        raise ValueError(f"the highway-env replay's {num_starts} jittered starts per case "
-                         f"need as many in the JAX evaluation, which has "
-                         f"{evaluator.num_starts}")
     trainer, layout = evaluator.trainer, evaluator.trainer.env.layout
     checked = reference_runs(runs, reference_seeds)
     c, n = len(evaluator.labels), num_starts
