@@ -156,5 +156,13 @@ def test_upstream_ippo_trains_and_evaluates():
     evaluation = ippo_peer.evaluate_peer(peer, num_starts=1)
     assert len(evaluation["cases"]) == 40 and len(evaluation["runs"]) == 2
     assert np.asarray(evaluation["per_run_case"]["nominal"]["return"]).shape == (2, 40)
+    figures = ippo_peer.layout_figures(evaluation)  # one seed per scenario: CIs are nan
+    assert figures["aggregate"]["cases"] == 40 and len(figures["groups"]) == 6
+    constants = ippo_peer.constant_policies(LAYOUT, num_starts=0)
+    assert sorted(constants) == sorted(sc.ACTIONS)
+    counts = ippo_peer.collapsed_runs(evaluation, constants)  # a run may match two
+    assert sorted(counts) == sorted(sc.ACTIONS) and all(0 <= n <= 2 for n in counts.values())
+    record = ippo_peer.layout_record(peer, evaluation)
+    assert record["env_steps_per_run"] == 64 and record["peer"]["aggregate"]["cases"] == 40
     source = ippo_peer.upstream_source(repo)
     assert source["script"] == str(ippo_peer.UPSTREAM_SCRIPT)
