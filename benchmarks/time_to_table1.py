@@ -122,13 +122,10 @@ def reproduce_command(preset: str, seeds: int, out: Path, eval_starts: int,
             "--out", str(out), "--eval-starts", str(eval_starts), "--compile-cache", str(cache)]
 
 
-def run_reproduce(preset: str, seeds: int, out: Path, eval_starts: int, cache: Path,
-                  log: Log, verbose: bool = False) -> dict[str, Any]:
-    """One `train.reproduce` subprocess; its wall-clock, its `training/run.json` timings
-    (compile_s, train_s, eval_s, wall_s: seconds) and its quality (`quality` of
-    `training/eval.json`). The subprocess's output goes to `out`/log.txt (and here with
-    `verbose`); its last 40 lines are shown when it fails."""
-    command = reproduce_command(preset, seeds, out, eval_starts, cache)
+def run_logged(command: list[str], out: Path, log: Log, verbose: bool = False) -> dict:
+    """Run one subprocess from the project's root, its output to `out`/log.txt (and here with
+    `verbose`); its last 40 lines are raised when it fails. Returns its wall-clock (s) and the
+    load averages before and after."""
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.txt"
     log(f"  $ {' '.join(command[1:])}")
@@ -147,15 +144,25 @@ def run_reproduce(preset: str, seeds: int, out: Path, eval_starts: int, cache: P
     if rc != 0:
         tail = log_path.read_text().splitlines()[-40:]
         raise RuntimeError(f"{' '.join(command[1:])} exited {rc}:\n" + "\n".join(tail))
+    return {"command": " ".join(["python", *command[1:]]), "wall_s": wall,
+            "load_before": load_before, "load_after": load_average()}
+
+
+def run_reproduce(preset: str, seeds: int, out: Path, eval_starts: int, cache: Path,
+                  log: Log, verbose: bool = False) -> dict[str, Any]:
+    """One `train.reproduce` subprocess (`run_logged`); its wall-clock, its
+    `training/run.json` timings (compile_s, train_s, eval_s, wall_s: seconds) and its quality
+    (`quality` of `training/eval.json`)."""
+    command = reproduce_command(preset, seeds, out, eval_starts, cache)
+    process = run_logged(command, out, log, verbose)
     run = json.loads((out / "training" / "run.json").read_text())
     evaluation = json.loads((out / "training" / "eval.json").read_text())
     config = read_learner_config(out / "training")
     timing = run["timing"]
-    return {"command": " ".join(["python", *command[1:]]), "runs": 2 * seeds, "wall_s": wall,
-            "compile_s": timing.get("compile_s"), "timing": timing, "status": run["status"],
+    return {**process, "runs": 2 * seeds, "compile_s": timing.get("compile_s"),
+            "timing": timing, "status": run["status"],
             "quality": quality(evaluation), "eval_summary": evaluation["summary"],
-            "env_steps_per_run": config.total_steps, "config": config.to_dict(),
-            "load_before": load_before, "load_after": load_average()}
+            "env_steps_per_run": config.total_steps, "config": config.to_dict()}
 
 
 def run_sb3(steps: int | None, eval_starts: int, log: Log) -> dict[str, Any]:

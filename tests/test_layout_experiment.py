@@ -10,6 +10,7 @@ import types
 import numpy as np
 import pytest
 
+from benchmarks import layout_sweep
 from jaxmerge.layout import LAYOUTS
 from train import layout_experiment, layout_results, reproduce, stats
 from train.dqn import build_parser, config_from_args, multi_agent
@@ -144,6 +145,7 @@ def test_writers_make_every_file_and_the_summary(tmp_path):
     (["--layout", "two_by_two", "--specialists"], "--specialists"),
     (["--layout", "two_by_two", "--preset", "fast"], "drop --preset"),
     (["--layout", "empty"], "has no receivers"),
+    (["--layout", "two_by_two", "--set", "gama=0.9"], "has no field 'gama'"),
 ])
 def test_reproduce_rejects_bad_layout_arguments_in_one_line(argv, message, capsys, tmp_path,
                                                             monkeypatch):
@@ -185,6 +187,15 @@ def test_paper_layout_runs_through_the_multi_agent_learner_only_when_asked():
     assert "--multi-agent" not in layout_experiment.reproduce_argv(driver, "two_by_two")
 
 
+def test_set_changes_fields_of_the_learners_config():
+    args = build_parser().parse_args(["--layout", "two_by_two", "--set", "mixer=vdn",
+                                      "--set", "learning_rate=3e-4",
+                                      "--set", "hidden_sizes=[64, 64]"])
+    config = config_from_args(args)
+    assert (config.mixer, config.learning_rate, config.hidden_sizes) == ("vdn", 3e-4, (64, 64))
+    assert config.preset == "custom" and config.num_iterations == 150  # the rest: mapqn's
+
+
 def test_reproduce_layout_end_to_end(tmp_path, capsys):
     out = tmp_path / "two_by_two"
     assert reproduce.main(["--layout", "two_by_two", "--seeds", "2", "--n-envs", "8",
@@ -209,3 +220,18 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
     assert layout_experiment.main(["--layouts", "two_by_two", "--from-runs",
                                    "--out", str(tmp_path)]) == 0
     assert "| two_by_two |" in (tmp_path / "summary.md").read_text()
+    # benchmarks.layout_sweep's figures from the same files (the subprocess's wall-clock
+    # made up): highway-env's replay speed extrapolated to a run, over the JAX run's time.
+    summary = json.loads((out / "summary.json").read_text())
+    evaluation = json.loads((out / "training/eval.json").read_text())
+    process = {"command": "python -m train.reproduce", "wall_s": 40.0,
+               "load_before": [1.0], "load_after": [1.0]}
+    figures = layout_sweep.sweep_figures(process, summary, evaluation)
+    replay_rate = check["simulated_steps"] / check["seconds"]
+    assert figures["runs"] == 4 and figures["env_steps_per_run"] == 64
+    assert figures["ratio_wall"] == pytest.approx(64 / replay_rate / (40.0 / 4))
+    assert figures["ratio_train"] == pytest.approx(
+        64 / replay_rate / (summary["timing"]["train_s"] / 4))
+    text = layout_sweep.markdown({"layout": "two_by_two", "seeds": 2, "reference_seeds": 1,
+                                  "date": "today", "machine": "this one", "sweep": figures})
+    assert text.startswith(layout_sweep.SECTION) and "**met** (0.7 min)" in text

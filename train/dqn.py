@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -119,6 +120,19 @@ def _count_or_all(text: str) -> int | None:
     return _positive(text)
 
 
+def parse_setting(text: str) -> tuple[str, object]:
+    """"name=value" with a JSON value ("epochs=1", "loss=\\"huber\\"", "hidden_sizes=[64,64]")
+    or a bare string ("trace=watkins")."""
+    name, _, value = text.partition("=")
+    if not name or not value:
+        raise argparse.ArgumentTypeError(f"--set takes name=value, got {text!r}")
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return name.strip(), tuple(parsed) if isinstance(parsed, list) else parsed
+
+
 def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
                          reference_seeds: int | None = None) -> None:
     """The arguments `train.dqn` and `train.reproduce` share."""
@@ -139,6 +153,11 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
                         help="a count (5: seeds 0-4), a list (0,3,7) or a range (10-14)")
     parser.add_argument("--total-steps", type=_positive, default=None,
                         help="env steps per run; default: the preset's")
+    parser.add_argument("--set", dest="settings", type=parse_setting, action="append",
+                        default=[], metavar="FIELD=VALUE",
+                        help="a field of the learner's config changed from the preset "
+                             "(repeatable; a JSON value: --set learning_rate=3e-4, --set "
+                             "'hidden_sizes=[256, 256]'); config.json records it")
     parser.add_argument("--eval-starts", type=_non_negative, default=EvalConfig.num_starts,
                         help="jittered starts per case and run in the evaluation (0: none)")
     parser.add_argument("--no-reference", action="store_true",
@@ -244,6 +263,12 @@ def config_from_args(args: argparse.Namespace) -> agents.AgentConfig:
         config = mapqn_presets.mapqn(n_envs, args.layout, args.mixer)
     else:
         config = agents.preset(args.preset, args.n_envs)
+    if args.settings:
+        fields = {field.name for field in dataclasses.fields(config)}
+        unknown = sorted({name for name, _ in args.settings} - fields)
+        if unknown:
+            raise ValueError(f"--set: {config.algorithm} has no field {unknown[0]!r}")
+        config = config.replace(**dict(args.settings))
     if args.total_steps is not None:
         config = agents.with_total_steps(config, args.total_steps)
     return config

@@ -31,23 +31,11 @@ import jaxmerge
 from train.agents.pqn.config import pqn
 from train.agents.pqn.train import Trainer
 from train.batched import stack_trees
+from train.dqn import parse_setting
 from train.evaluation import EvalConfig, Evaluator
 
 DEFAULT_OUT = Path("train/results/pqn/tuning.jsonl")
 FIRST_TUNING_SEED = 1000
-
-
-def parse_setting(text: str) -> tuple[str, object]:
-    """"name=value" with a JSON value ("epochs=1", "loss=\\"huber\\"", "hidden_sizes=[64,64]")
-    or a bare string ("trace=watkins")."""
-    name, _, value = text.partition("=")
-    if not name or not value:
-        raise argparse.ArgumentTypeError(f"--set takes name=value, got {text!r}")
-    try:
-        parsed = json.loads(value)
-    except json.JSONDecodeError:
-        parsed = value
-    return name.strip(), tuple(parsed) if isinstance(parsed, list) else parsed
 
 
 def scenario_figures(nominal: dict, jittered: dict, mask: np.ndarray) -> dict:
