@@ -235,3 +235,29 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
     text = layout_sweep.markdown({"layout": "two_by_two", "seeds": 2, "reference_seeds": 1,
                                   "date": "today", "machine": "this one", "sweep": figures})
     assert text.startswith(layout_sweep.SECTION) and "**met** (0.7 min)" in text
+
+
+def test_tuning_table_reads_each_settings_folder(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "layout_tuning_table", "scripts/layout_tuning_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    for name, rate in (("a-preset", 1e-3), ("b-slower", 3e-4)):
+        (tmp_path / name / "training").mkdir(parents=True)
+        (tmp_path / name / "training" / "eval.json").write_text(
+            json.dumps(hand_made_evaluation()))
+        learner = {"preset": "mapqn" if name == "a-preset" else "custom",
+                   "learning_rate": rate, "mixer": "independent"}
+        (tmp_path / name / "summary.json").write_text(
+            json.dumps({"timing": {"train_s": 10.0}, "learner": learner}))
+    row = table.setting_row(tmp_path / "a-preset")
+    # Without sharing seed 0 crashes (receiver 1) in 1 of 4 cases: 1 of 6 seeds not crash-free;
+    # jittered, receiver 1's slot crashes in 1/4 of seed 0's cases: 100 / 24 % of the episodes.
+    assert row["with"]["crash_free_seeds"] == 6 and row["without"]["crash_free_seeds"] == 5
+    assert row["without"]["worst_receiver_jittered_crash_pct"] == pytest.approx(100 / 24)
+    assert row["with"]["nominal"] > row["without"]["nominal"]  # the hand-made effect
+    text = table.markdown([row, table.setting_row(tmp_path / "b-slower")], row["learner"])
+    assert "| a-preset | - |" in text and "| b-slower | learning_rate=0.0003 |" in text
+    assert table.main([str(tmp_path)]) == 0
