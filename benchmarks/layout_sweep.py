@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -127,9 +128,8 @@ def benchmark(args: argparse.Namespace, log=print) -> dict[str, Any]:
         process = run_logged(command, out, log, verbose=args.verbose)
         summary = json.loads((out / "summary.json").read_text())
         evaluation = json.loads((out / "training" / "eval.json").read_text())
-        if args.keep is not None:
-            args.keep.mkdir(parents=True, exist_ok=True)
-            (args.keep / "log.txt").write_text((out / "log.txt").read_text())
+        if args.keep is not None:  # the sweep's results folder, kept (its tables, eval.json)
+            shutil.copytree(out, args.keep, dirs_exist_ok=True)
     return {"date": datetime.date.today().isoformat(), "machine": machine(),
             "layout": args.layout, "seeds": args.seeds, "reference_seeds": args.reference_seeds,
             "sweep": sweep_figures(process, summary, evaluation)}
@@ -154,7 +154,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reference-seeds", type=_positive, default=2,
                         help="seeds per scenario replayed in highway-env (the peer)")
     parser.add_argument("--keep", type=Path, default=None,
-                        help="a folder to keep the subprocess's log.txt in")
+                        help="keep the sweep's results folder (train.reproduce --layout's "
+                             "tables, figures, training/ and log.txt) there, e.g. "
+                             "train/results/layouts/NAME")
     parser.add_argument("--json", type=Path, default=RAW)
     parser.add_argument("--no-write", action="store_true",
                         help="print the section; leave RESULTS.md alone")
