@@ -81,9 +81,11 @@ def mapqn(n_envs: int = MAPQN_N_ENVS, layout: str = DEFAULT_LAYOUT,
     """The `mapqn` preset: `n_envs` envs (default 256) of rollouts of 4 steps, 150
     iterations (153,600 env steps per run at 256 envs: at least 7,680 episodes of <= 20 steps),
     2 passes over the last 2 rollouts in minibatches of 256 env steps (2,400 updates at 256
-    envs), epsilon 1 -> 0.05 over the first 30 % (purejaxql's PQN-VDN MPE runs: 0.1 over
+    envs), epsilon 1 -> 0.05 over the first 50 % (purejaxql's PQN-VDN MPE runs: 0.1 over
     10 %), and the single-agent PQN's gamma 0.95 (the paper's) and lambda 0.65.
-    Not tuned: docs/multi_agent_learning.md."""
+    The 50 % was chosen on two_by_two's tuning seeds 1000-1004 among 7 settings, the only one
+    whose worst receiver crashed in under 1 % of jittered episodes in both scenarios (the
+    first version had 30 %): docs/multi_agent_learning.md, "How the preset was chosen"."""
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
     rollout_steps = 4
@@ -94,4 +96,4 @@ def mapqn(n_envs: int = MAPQN_N_ENVS, layout: str = DEFAULT_LAYOUT,
     return MAPQNConfig(layout=layout, mixer=mixer, n_envs=n_envs, rollout_steps=rollout_steps,
                        num_iterations=150, epochs=2, minibatches=transitions // batch,
                        replay_rollouts=2, learning_rate=1e-3, learning_rate_final=0.0,
-                       exploration_fraction=0.3, preset="mapqn")
+                       exploration_fraction=0.5, preset="mapqn")
