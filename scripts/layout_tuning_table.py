@@ -7,8 +7,9 @@ Each sub-folder of the given folder is one `python -m train.reproduce --layout N
 changed fields, the training time, per scenario the mean return per receiver (nominal
 starts, and jittered), the seeds whose nominal episodes are crash-free in every case, and the
 jittered crash share of the worst receiver slot. The choice rule (docs/multi_agent_learning.md,
-"Tuning"): the best mean return over both scenarios and both kinds of start, among settings
-whose worst receiver is no worse than the preset's on jittered starts.
+"How the preset was chosen"): among the settings whose worst receiver crashes in at most 1 %
+of jittered episodes in both scenarios, the best mean return over both scenarios and both
+kinds of start.
 """
 
 from __future__ import annotations
