@@ -7,6 +7,11 @@ parity tests hold to the reference): every combination of the senders' (intent, 
 cases, each from `starts` jittered starts, run for the full 20 policy steps (not cut when a
 receiver hits the obstacle) with every receiver taking SLOWER at each step (it stays at its
 lowest target speed on the ramp and never changes lane). Only the senders' crash flags count.
+
+Receivers that can merge, per case from the nominal start: random open-loop joint plans with
+a closed-loop merge (`receivers_can_merge`), and the joint beam search of
+`jaxmerge.layout_planning` with the case known (`planned_merges`), which finds a crash-free
+all-merged plan where random plans are too rare to.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from jaxmerge.layout import Layout
+from jaxmerge.layout_planning import LayoutPlanner
 from jaxmerge.multi_agent import MultiAgentMerge
 
 HOLD_ACTION = sc.ACTION_ID["SLOWER"]
@@ -32,16 +38,24 @@ def sender_cases(layout: Layout) -> list[tuple[tuple[str, float | None], ...]]:
     return list(itertools.product(*per_sender))
 
 
+def case_arrays(layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """The `sender_cases` as arrays: (C, M) int32 intent ids and (C, M) trigger x (m; inf for
+    IDLE)."""
+    cases, m = sender_cases(layout), layout.num_senders
+    intents = np.array([[sc.INTENT_ID[name] for name, _ in case] for case in cases],
+                       np.int32).reshape(len(cases), m)
+    triggers = np.array([[sc.NO_TRIGGER if t is None else t for _, t in case]
+                         for case in cases]).reshape(len(cases), m)
+    return intents, triggers
+
+
 def sender_crash_rates(layout: Layout, starts: int = 100, seed: int = 0) -> dict[str, float]:
     """Per senders' case (named "INTENT@trigger+..."), the share of jittered starts in which
     any sender crashes within 20 policy steps with the receivers held back."""
     env = MultiAgentMerge(layout)
     params = env.default_params
     cases = sender_cases(layout)
-    intents = np.array([[sc.INTENT_ID[name] for name, _ in case] for case in cases],
-                       np.int32).reshape(len(cases), layout.num_senders)
-    triggers = np.array([[sc.NO_TRIGGER if t is None else t for _, t in case]
-                         for case in cases]).reshape(len(cases), layout.num_senders)
+    intents, triggers = case_arrays(layout)
     hold = jnp.full((layout.num_receivers,), HOLD_ACTION)
 
     def episode(key, intent, trigger_x):
@@ -83,11 +97,7 @@ def receivers_can_merge(layout: Layout, plans: int = 512, seed: int = 0) -> dict
     env = MultiAgentMerge(layout)
     params = env.default_params.replace(jitter=jnp.asarray(False))
     cases = sender_cases(layout)
-    intents = jnp.asarray(np.array([[sc.INTENT_ID[name] for name, _ in case] for case in cases],
-                                   np.int32).reshape(len(cases), layout.num_senders))
-    triggers = jnp.asarray(np.array([[sc.NO_TRIGGER if t is None else t for _, t in case]
-                                     for case in cases]).reshape(len(cases),
-                                                                 layout.num_senders))
+    intents, triggers = (jnp.asarray(x) for x in case_arrays(layout))
     speed, merge = receiver_plans(layout.num_receivers, plans, seed)
     highway = jnp.asarray(np.isin(np.arange(sc.NUM_LANES), sc.HIGHWAY_LANE_IDS))
 
@@ -122,3 +132,20 @@ def receivers_can_merge(layout: Layout, plans: int = 512, seed: int = 0) -> dict
             "plans": int(plans), "merging_crash_free": int(good.sum()),
             "best_return": float(total[i][good].max()) if good.any() else None}
     return out
+
+
+def planned_merges(layout: Layout, width: int = 8, movers: int | None = None
+                   ) -> dict[str, dict]:
+    """Per senders' case, from the nominal start: the joint plan of `layout_planning` (the
+    receivers' joint beam search with the case known, `width` nodes, at most `movers`
+    receivers acting per step; None: any) — its return per receiver, whether it ends with
+    every receiver on the highway and none crashed, whether any vehicle crashed, and whether
+    any plan of the final beam merges every receiver crash-free ("feasible")."""
+    planner = LayoutPlanner(layout, width, movers)
+    plans = planner.search(planner.start_states(*case_arrays(layout)))
+    return {case_label(case): {
+        "return_per_receiver": float(plans.return_per_receiver[i]),
+        "merged_crash_free": bool(plans.merged_crash_free[i]),
+        "any_crash": bool(plans.any_crash[i]),
+        "feasible": bool(np.isfinite(plans.feasible_return[i]))}
+        for i, case in enumerate(sender_cases(layout))}

@@ -454,3 +454,40 @@ class MultiAgentMerge:
         state = jax.tree.map(lambda a, b: jnp.where(done, a, b), reset_state, next_state)
         obs = jnp.where(done, reset_obs, obs)
         return obs, state, reward, terminated, truncated, info
+
+
+# --------------------------------------------------------------------------------------------
+# A receiver's episode figures, as the evaluators count them.
+# --------------------------------------------------------------------------------------------
+def receiver_totals(num_receivers: int, num_vehicles: int) -> dict[str, jax.Array]:
+    """The figures of an episode before its first step (`count_step`): per receiver "return"
+    (K,) float32, "length" (K,) int32, "crashed" and "merged" (K,) bool; "vehicle_crashed"
+    (N,) bool."""
+    k = num_receivers
+    return {"return": jnp.zeros((k,), jnp.float32), "length": jnp.zeros((k,), jnp.int32),
+            "crashed": jnp.zeros((k,), bool), "merged": jnp.zeros((k,), bool),
+            "vehicle_crashed": jnp.zeros((num_vehicles,), bool)}
+
+
+def count_step(totals: dict, active, state: MultiAgentState, reward, terminated, truncated,
+               info) -> tuple[dict, jax.Array]:
+    """One policy step of `receiver_totals`, from `transition`'s outputs (`state` the one
+    it reached) and `active` (K,), the receivers active before it. Returns (totals, active
+    after the step).
+
+    A receiver is active up to and including its own terminal step or the episode's end; its
+    "return" sums its rewards while active, "length" counts those steps, "crashed" says it
+    crashed while active, "merged" that it ended its last active step on a highway lane (lane
+    0 or 1 of a-b, b-c or c-d) without crashing. "vehicle_crashed" (N,) marks the slots that
+    crashed while any receiver was active (a collision crashes both of its vehicles)."""
+    k = active.shape[0]
+    on_highway = jnp.asarray(_HIGHWAY)[state.vehicles.lane[:k]]
+    totals = {
+        "return": totals["return"] + jnp.where(active, reward, 0.0),
+        "length": totals["length"] + active.astype(jnp.int32),
+        "crashed": totals["crashed"] | (active & info["crashed"]),
+        "merged": jnp.where(active, on_highway & ~info["crashed"], totals["merged"]),
+        "vehicle_crashed": totals["vehicle_crashed"] | (jnp.any(active)
+                                                        & state.vehicles.crashed),
+    }
+    return totals, active & ~(terminated | truncated)

@@ -1,14 +1,20 @@
 """Feasibility of every shipped layout: sender safety and receivers that can all merge.
 
-    python scripts/layout_feasibility.py [--starts 100] [--plans 512] [--out FILE]
+    python scripts/layout_feasibility.py [--starts 100] [--plans 512] [--width 8] [--out FILE]
+    python scripts/layout_feasibility.py --parts planner --layouts dense   # keep the rest
 
 For each layout in `jaxmerge.layout.LAYOUTS` (`jaxmerge.layout_feasibility`):
 (a) per senders' case, the share of `--starts` jittered starts in which a sender crashes
     with the receivers held back (SLOWER at every step) over 20 policy steps;
 (b) per senders' case, from the nominal start, how many of `--plans` random joint receiver
-    plans end with every receiver on the highway and none crashed.
-Writes JSON (default results/layouts_feasibility.json; the entries of layouts not rerun are
-kept, with their own date) and prints a summary per layout.
+    plans end with every receiver on the highway and none crashed;
+(c) per senders' case, from the nominal start, the joint plan of `jaxmerge.layout_planning`
+    (`--width` nodes; on layouts with more than `--joint-receivers` receivers at most one
+    receiver acts per step, `--movers 1`, as 5^K joint actions are too many): whether it
+    merges every receiver crash-free, and its return per receiver.
+Writes JSON (default results/layouts_feasibility.json; the entries of layouts not rerun, and
+the parts of a layout not in `--parts`, are kept, with their own date) and prints a summary
+per layout.
 """
 
 from __future__ import annotations
@@ -20,43 +26,88 @@ import time
 from pathlib import Path
 
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import receivers_can_merge, sender_crash_rates
+from jaxmerge.layout_feasibility import planned_merges, receivers_can_merge, sender_crash_rates
+
+PARTS = ("sender", "random", "planner")
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=100)
     parser.add_argument("--plans", type=int, default=512)
+    parser.add_argument("--width", type=int, default=8, help="the planner's beam width")
+    parser.add_argument("--joint-receivers", type=int, default=3,
+                        help="the most receivers searched over every joint action")
     parser.add_argument("--layouts", nargs="*", default=list(LAYOUTS))
+    parser.add_argument("--parts", nargs="*", default=list(PARTS), choices=PARTS)
     parser.add_argument("--out", default="results/layouts_feasibility.json")
     args = parser.parse_args(argv)
-    report = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-              "machine": platform.platform(), "starts": args.starts, "plans": args.plans,
-              "layouts": {}}
-    for name in args.layouts:
-        started = time.time()
-        crashes = sender_crash_rates(LAYOUTS[name], starts=args.starts)
-        merges = receivers_can_merge(LAYOUTS[name], plans=args.plans)
-        report["layouts"][name] = {
-            "date": report["date"], "starts": args.starts, "plans": args.plans,
-            "vehicles": LAYOUTS[name].num_vehicles, "sender_crash_rate": crashes,
-            "max_sender_crash_rate": max(crashes.values()), "receiver_plans": merges,
-            "min_plans_merging_crash_free": min(v["merging_crash_free"]
-                                                for v in merges.values()),
-            "seconds": round(time.time() - started, 1)}
-        row = report["layouts"][name]
-        print(f"{name}: {len(crashes)} cases, max sender crash rate "
-              f"{row['max_sender_crash_rate']:.3f}; fewest crash-free all-merge plans in a "
-              f"case {row['min_plans_merging_crash_free']}/{args.plans} ({row['seconds']} s)")
     out = Path(args.out)
-    if out.exists():
-        previous = json.loads(out.read_text())
-        for name, row in previous.get("layouts", {}).items():
-            if name not in report["layouts"]:
-                report["layouts"][name] = dict(row, date=row.get("date", previous.get("date")))
+    previous = json.loads(out.read_text()) if out.exists() else {}
+    date = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    report = {"date": date, "machine": platform.platform(), "layouts": {}}
+    for name in args.layouts:
+        layout = LAYOUTS[name]
+        old = previous.get("layouts", {}).get(name, {})
+        # The parts not rerun are kept, each with the date it was run.
+        dates = {part: old.get("dates", {}).get(part, old.get("date", previous.get("date")))
+                 for part in PARTS if part not in args.parts and part in _parts_in(old)}
+        row = {key: value for key, value in old.items() if key not in ("date", "seconds")}
+        row.update(vehicles=layout.num_vehicles,
+                   dates={**dates, **{part: date for part in args.parts}})
+        if "sender" in args.parts:
+            started = time.time()
+            crashes = sender_crash_rates(layout, starts=args.starts)
+            row.update(starts=args.starts, sender_crash_rate=crashes,
+                       max_sender_crash_rate=max(crashes.values()),
+                       sender_seconds=round(time.time() - started, 1))
+        if "random" in args.parts:
+            started = time.time()
+            merges = receivers_can_merge(layout, plans=args.plans)
+            row.update(plans=args.plans, receiver_plans=merges,
+                       min_plans_merging_crash_free=min(v["merging_crash_free"]
+                                                        for v in merges.values()),
+                       random_seconds=round(time.time() - started, 1))
+        if "planner" in args.parts:
+            started = time.time()
+            # 5^K joint actions per node: beyond a few receivers, one receiver acts per step.
+            movers = None if layout.num_receivers <= args.joint_receivers else 1
+            planned = planned_merges(layout, args.width, movers)
+            row.update(planner={"width": args.width, "movers": movers, "cases": planned},
+                       planned_merging_crash_free=sum(v["merged_crash_free"]
+                                                      for v in planned.values()),
+                       planned_mean_return_per_receiver=sum(
+                           v["return_per_receiver"] for v in planned.values()) / len(planned),
+                       planner_seconds=round(time.time() - started, 1))
+        report["layouts"][name] = row
+        print(f"{name}: " + "; ".join(_summary(row)), flush=True)
+    for name, row in previous.get("layouts", {}).items():
+        report["layouts"].setdefault(name, row)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))
     return report
+
+
+def _parts_in(row: dict) -> set[str]:
+    """The parts a previous row holds."""
+    return {part for part, key in (("sender", "sender_crash_rate"), ("random", "receiver_plans"),
+                                   ("planner", "planner")) if key in row}
+
+
+def _summary(row: dict) -> list[str]:
+    out = []
+    if "max_sender_crash_rate" in row:
+        out.append(f"{len(row['sender_crash_rate'])} cases, max sender crash rate "
+                   f"{row['max_sender_crash_rate']:.3f}")
+    if "min_plans_merging_crash_free" in row:
+        out.append(f"fewest crash-free all-merge random plans in a case "
+                   f"{row['min_plans_merging_crash_free']}/{row['plans']}")
+    if "planner" in row:
+        out.append(f"planner (width {row['planner']['width']}): crash-free all-merged in "
+                   f"{row['planned_merging_crash_free']}/{len(row['planner']['cases'])} cases, "
+                   f"mean return per receiver {row['planned_mean_return_per_receiver']:.3f} "
+                   f"({row['planner_seconds']} s)")
+    return out
 
 
 if __name__ == "__main__":

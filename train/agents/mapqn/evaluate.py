@@ -36,10 +36,10 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from jaxmerge.layout import Episode
-from jaxmerge.layout_feasibility import case_label, sender_cases
+from jaxmerge.layout_feasibility import case_arrays, case_label, sender_cases
+from jaxmerge.multi_agent import count_step, receiver_totals
 
 EVAL_SEED = 20230
-_HIGHWAY = np.isin(np.arange(sc.NUM_LANES), sc.HIGHWAY_LANE_IDS)
 PER_RECEIVER = ("return", "length", "crashed", "merged")
 PER_EPISODE = ("vehicle_crashed", "any_crash", "team_return", "actions")
 GROUPS = ("receivers", "senders", "humans")  # the vehicle groups, in slot order
@@ -68,13 +68,8 @@ def crashed_by_group(vehicle_crashed: np.ndarray, layout) -> dict[str, np.ndarra
 def layout_cases(layout) -> tuple[list[str], np.ndarray, np.ndarray]:
     """The layout's cases: labels ("INTENT@trigger+..."), (C, M) int32 intent ids and (C, M)
     trigger x (m; inf for IDLE)."""
-    cases = sender_cases(layout)
-    m = layout.num_senders
-    intents = np.array([[sc.INTENT_ID[name] for name, _ in case] for case in cases],
-                       np.int32).reshape(len(cases), m)
-    triggers = np.array([[sc.NO_TRIGGER if t is None else t for _, t in case]
-                         for case in cases]).reshape(len(cases), m)
-    return [case_label(case) for case in cases], intents, triggers
+    intents, triggers = case_arrays(layout)
+    return [case_label(case) for case in sender_cases(layout)], intents, triggers
 
 
 def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_STEPS):
@@ -87,24 +82,12 @@ def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_
         obs, state, active, totals = carry
         action = jnp.where(active, trainer.greedy_policy(params, obs, env.avail_actions(state)),
                            sc.ACTION_ID["IDLE"])
-        episode_alive = jnp.any(active)
+        applied = jnp.where(jnp.any(active), action, -1).astype(jnp.int8)
         obs, state, reward, terminated, truncated, info = env.transition(state, action)
-        on_highway = jnp.asarray(_HIGHWAY)[state.vehicles.lane[:k]]
-        totals = {
-            "return": totals["return"] + jnp.where(active, reward, 0.0),
-            "length": totals["length"] + active.astype(jnp.int32),
-            "crashed": totals["crashed"] | (active & info["crashed"]),
-            "merged": jnp.where(active, on_highway & ~info["crashed"], totals["merged"]),
-            "vehicle_crashed": totals["vehicle_crashed"] | (episode_alive
-                                                            & state.vehicles.crashed),
-        }
-        active = active & ~(terminated | truncated)
-        applied = jnp.where(episode_alive, action, -1).astype(jnp.int8)
+        totals, active = count_step(totals, active, state, reward, terminated, truncated, info)
         return (obs, state, active, totals), applied
 
-    totals = {"return": jnp.zeros((k,), jnp.float32), "length": jnp.zeros((k,), jnp.int32),
-              "crashed": jnp.zeros((k,), bool), "merged": jnp.zeros((k,), bool),
-              "vehicle_crashed": jnp.zeros(state.vehicles.crashed.shape, bool)}
+    totals = receiver_totals(k, state.vehicles.crashed.shape[0])
     (_, _, _, totals), actions = jax.lax.scan(
         body, (obs, state, jnp.ones((k,), bool), totals), None, length=max_steps)
     return {**totals, "any_crash": jnp.any(totals["vehicle_crashed"]),
