@@ -72,6 +72,15 @@ def joint_actions(num_receivers: int, movers: int | None = None) -> np.ndarray:
     return np.array(joint, np.int32).reshape(len(joint), num_receivers)
 
 
+def movers_arg(text: str) -> int | None:
+    """A command line's `movers`: a positive int, or "all" (None: every joint action)."""
+    if text == "all":
+        return None
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"movers must be a positive int or 'all', got {text!r}")
+    return int(text)
+
+
 @struct.dataclass
 class Beam:
     """One start's search nodes, W of them (leaves with a leading (W,) axis).

@@ -1,6 +1,6 @@
 """Feasibility of every shipped layout: sender safety and receivers that can all merge.
 
-    python scripts/layout_feasibility.py [--starts 100] [--plans 512] [--width 8] [--out FILE]
+    python scripts/layout_feasibility.py [--starts 100] [--plans 512] [--width 32] [--out FILE]
     python scripts/layout_feasibility.py --parts planner --layouts dense   # keep the rest
 
 For each layout in `jaxmerge.layout.LAYOUTS` (`jaxmerge.layout_feasibility`):
@@ -9,9 +9,9 @@ For each layout in `jaxmerge.layout.LAYOUTS` (`jaxmerge.layout_feasibility`):
 (b) per senders' case, from the nominal start, how many of `--plans` random joint receiver
     plans end with every receiver on the highway and none crashed;
 (c) per senders' case, from the nominal start, the joint plan of `jaxmerge.layout_planning`
-    (`--width` nodes; on layouts with more than `--joint-receivers` receivers at most one
-    receiver acts per step, `--movers 1`, as 5^K joint actions are too many): whether it
-    merges every receiver crash-free, and its return per receiver.
+    (`--width` nodes, at most `--movers` receivers acting per step: one by default, which
+    searched wider beams better than every joint action at the same cost, docs/layouts.md):
+    whether it merges every receiver crash-free, and its return per receiver.
 Writes JSON (default results/layouts_feasibility.json; the entries of layouts not rerun, and
 the parts of a layout not in `--parts`, are kept, with their own date) and prints a summary
 per layout.
@@ -27,6 +27,7 @@ from pathlib import Path
 
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import planned_merges, receivers_can_merge, sender_crash_rates
+from jaxmerge.layout_planning import movers_arg
 
 PARTS = ("sender", "random", "planner")
 
@@ -35,9 +36,9 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=100)
     parser.add_argument("--plans", type=int, default=512)
-    parser.add_argument("--width", type=int, default=8, help="the planner's beam width")
-    parser.add_argument("--joint-receivers", type=int, default=3,
-                        help="the most receivers searched over every joint action")
+    parser.add_argument("--width", type=int, default=32, help="the planner's beam width")
+    parser.add_argument("--movers", type=movers_arg, default=1,
+                        help="at most this many receivers act per joint action, or 'all'")
     parser.add_argument("--layouts", nargs="*", default=list(LAYOUTS))
     parser.add_argument("--parts", nargs="*", default=list(PARTS), choices=PARTS)
     parser.add_argument("--out", default="results/layouts_feasibility.json")
@@ -52,7 +53,13 @@ def main(argv=None) -> dict:
         # The parts not rerun are kept, each with the date it was run.
         dates = {part: old.get("dates", {}).get(part, old.get("date", previous.get("date")))
                  for part in PARTS if part not in args.parts and part in _parts_in(old)}
-        row = {key: value for key, value in old.items() if key not in ("date", "seconds")}
+        # "seconds": the sender and random parts' total in rows from before the parts were
+        # timed apart; it goes once either is rerun.
+        stale = {"date"} | ({"seconds"} if {"sender", "random"} & set(args.parts) else set())
+        row = {key: value for key, value in old.items() if key not in stale}
+        for key in ("starts", "plans"):  # older rows left them to the file's top level
+            if key in previous and key not in row and key in _settings_of(old):
+                row[key] = previous[key]
         row.update(vehicles=layout.num_vehicles,
                    dates={**dates, **{part: date for part in args.parts}})
         if "sender" in args.parts:
@@ -70,10 +77,8 @@ def main(argv=None) -> dict:
                        random_seconds=round(time.time() - started, 1))
         if "planner" in args.parts:
             started = time.time()
-            # 5^K joint actions per node: beyond a few receivers, one receiver acts per step.
-            movers = None if layout.num_receivers <= args.joint_receivers else 1
-            planned = planned_merges(layout, args.width, movers)
-            row.update(planner={"width": args.width, "movers": movers, "cases": planned},
+            planned = planned_merges(layout, args.width, args.movers)
+            row.update(planner={"width": args.width, "movers": args.movers, "cases": planned},
                        planned_merging_crash_free=sum(v["merged_crash_free"]
                                                       for v in planned.values()),
                        planned_mean_return_per_receiver=sum(
@@ -92,6 +97,13 @@ def _parts_in(row: dict) -> set[str]:
     """The parts a previous row holds."""
     return {part for part, key in (("sender", "sender_crash_rate"), ("random", "receiver_plans"),
                                    ("planner", "planner")) if key in row}
+
+
+def _settings_of(row: dict) -> set[str]:
+    """The settings a previous row's parts were run with: "starts" (sender), "plans"
+    (random)."""
+    parts = _parts_in(row)
+    return {key for part, key in (("sender", "starts"), ("random", "plans")) if part in parts}
 
 
 def _summary(row: dict) -> list[str]:

@@ -8,7 +8,7 @@ import pytest
 
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import case_arrays, receivers_can_merge, sender_cases
-from jaxmerge.layout_planning import LayoutPlanner, joint_actions
+from jaxmerge.layout_planning import LayoutPlanner, joint_actions, movers_arg
 from train.layout_yardstick import reference_replay, replay_plans
 
 
@@ -24,6 +24,7 @@ def test_joint_actions_count_the_movers():
     one = joint_actions(6, movers=1)
     assert one.shape == (1 + 4 * 6, 6) and np.all(one[0] == 1)  # all-IDLE first
     assert np.all(np.sum(one != 1, axis=1) <= 1)
+    assert movers_arg("all") is None and movers_arg("2") == 2
 
 
 def test_plans_replay_exactly_in_the_evaluator_and_in_highway_env():
@@ -54,6 +55,7 @@ def test_the_planner_merges_where_random_plans_do():
     (lambda: LayoutPlanner("nowhere"), "unknown layout 'nowhere'"),
     (lambda: LayoutPlanner(3), "needs a jaxmerge Layout"),
     (lambda: joint_actions(2, movers=0), "movers must be a positive int"),
+    (lambda: movers_arg("none"), "movers must be a positive int or 'all'"),
 ])
 def test_bad_input_is_a_one_line_value_error(make, message):
     with pytest.raises(ValueError, match=message) as error:

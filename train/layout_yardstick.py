@@ -1,16 +1,18 @@
 """`python -m train.layout_yardstick`: the best team return a layout's receivers can plan.
 
     python -m train.layout_yardstick --layouts two_by_two one_by_three dense
-    python -m train.layout_yardstick --layouts dense --widths 4 8 --reference-cases 0
+    python -m train.layout_yardstick --layouts dense --widths 16 --movers all --reference-cases 0
 
 For each layout and each of its senders' cases, from the nominal start, `jaxmerge.
 layout_planning` searches the receivers' joint actions with the case known, at each of
-`--widths`: a cooperative ceiling for the receivers (one planner that knows the case and
-drives all K), not what a receiver observing only its own surroundings can achieve; the
-values are lower bounds on that ceiling (achievable plans). Every plan is replayed through
-the multi-agent evaluator's own episode count (`evaluate.greedy_episode`, its returns must
-equal the search's exactly) and, for the first `--reference-cases` cases, in highway-env's
-multi-agent reference (`train.agents.mapqn.reference.replay`). Writes to `--out`:
+`--widths`, at most `--movers` receivers acting per step (one by default: at the same cost
+it searched better than every joint action, docs/multi_agent_learning.md). The value is a
+cooperative ceiling for the receivers (one planner that knows the case and drives all K),
+not what a receiver observing only its own surroundings can achieve, and a lower bound on
+that ceiling (achievable plans). Every plan is replayed through the multi-agent evaluator's
+own episode count (`evaluate.greedy_episode`; its returns must equal the search's exactly)
+and, for the first `--reference-cases` cases, in highway-env's multi-agent reference
+(`train.agents.mapqn.reference.replay`). Writes to `--out`:
 
     yardstick.json  per layout and width: the settings, seconds, per case the planned return
                     per receiver, merge and crash flags and the plan's actions; the replays'
@@ -35,7 +37,7 @@ import numpy as np
 from jaxmerge import scenario as sc
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import case_arrays, case_label, sender_cases
-from jaxmerge.layout_planning import LayoutPlanner
+from jaxmerge.layout_planning import LayoutPlanner, movers_arg
 from jaxmerge.multi_agent import MultiAgentMerge
 from train.agents.mapqn.evaluate import greedy_episode
 
@@ -137,15 +139,16 @@ def markdown(report: dict[str, Any]) -> str:
              "all K receivers with the case known finds (a lower bound on that cooperative "
              "ceiling, not what a receiver observing only its surroundings achieves).", ""]
     for name, row in report["layouts"].items():
-        widths = list(row["widths"])
-        runs = [row["widths"][w] for w in widths]
+        runs = sorted(row["widths"].values(), key=lambda r: (str(r["movers"]), r["width"]))
+        widths = [f"{r['width']}, movers {r['movers'] or 'all'}" for r in runs]
         lines += [f"## {name}", "", f"{row['receivers']} receivers, {len(row['cases'])} cases; "
-                  f"{row['date']}, {row['machine']}.", "",
-                  "| width | joint actions | transitions | seconds | mean return per receiver "
-                  "| cases merged crash-free |", "|---|---|---|---|---|---|"]
+                  f"{row['machine']}.", "",
+                  "| width | joint actions | transitions | seconds | date | mean return per "
+                  "receiver | cases merged crash-free |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {w} | {r['joint_actions']} | {r['transitions']:,} | {r['seconds']} | "
-                  f"{r['mean_return_per_receiver']:.3f} | {r['merged_crash_free_cases']}/"
-                  f"{len(row['cases'])} |" for w, r in zip(widths, runs, strict=True)]
+                  f"{r.get('date', row['date'])} | {r['mean_return_per_receiver']:.3f} | "
+                  f"{r['merged_crash_free_cases']}/{len(row['cases'])} |"
+                  for w, r in zip(widths, runs, strict=True)]
         lines += ["", "| case | " + " | ".join(f"width {w}" for w in widths) + " |",
                   "|---|" + "---|" * len(widths)]
         for case in row["cases"]:
@@ -163,9 +166,9 @@ def main(argv=None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python -m train.layout_yardstick",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--layouts", nargs="+", default=list(DEFAULT_LAYOUTS))
-    parser.add_argument("--widths", nargs="+", type=int, default=[8])
-    parser.add_argument("--movers", type=int, default=None,
-                        help="at most this many receivers act per joint action (None: any)")
+    parser.add_argument("--widths", nargs="+", type=int, default=[64, 128])
+    parser.add_argument("--movers", type=movers_arg, default=1,
+                        help="at most this many receivers act per joint action, or 'all'")
     parser.add_argument("--reference-cases", type=int, default=1,
                         help="cases replayed in highway-env (the first ones)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
@@ -177,12 +180,15 @@ def main(argv=None) -> dict[str, Any]:
     report = json.loads(path.read_text()) if path.exists() else {"layouts": {}}
     date = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     for name in args.layouts:
+        # A layout's searches at other settings are kept, each with its own date.
+        runs = report["layouts"].get(name, {}).get("widths", {})
         row = {"date": date, "machine": f"{platform.platform()}, {jax.devices()[0]}",
                "receivers": LAYOUTS[name].num_receivers,
-               "cases": [case_label(c) for c in sender_cases(LAYOUTS[name])], "widths": {}}
+               "cases": [case_label(c) for c in sender_cases(LAYOUTS[name])], "widths": runs}
         for width in args.widths:
             run = plan_layout(name, width, args.movers, args.reference_cases)
-            row["widths"][str(width)] = run
+            run["date"] = date
+            row["widths"][f"{width}/{args.movers or 'all'}"] = run
             print(f"{name} width {width}: mean return per receiver "
                   f"{run['mean_return_per_receiver']:.3f}, {run['merged_crash_free_cases']}/"
                   f"{len(row['cases'])} cases merged crash-free, {run['seconds']} s; "
