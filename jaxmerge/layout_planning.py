@@ -37,7 +37,9 @@ a cooperative ceiling for the receivers: one planner that knows the case and dri
 not what a receiver that observes only its own surroundings can achieve.
 
 Cost: per policy step, starts x width x joint actions env transitions (e.g. dense, 40 cases,
-width 8, 125 joint actions: 40,000 transitions per step, 800,000 per search).
+width 8, 125 joint actions: 40,000 transitions per step, 800,000 per search). At equal cost a
+wide beam with one mover (1 + 4K joint actions) searched `one_by_three` better than a narrow
+one over all 5^K, and `two_by_two` (K = 2) worse (docs/multi_agent_learning.md).
 """
 
 from __future__ import annotations
