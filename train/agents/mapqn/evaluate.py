@@ -139,6 +139,12 @@ class MultiAgentEvaluator:
                     for k, v in episodes.items()}
         return nominal, jittered
 
+    def jittered_keys(self, pairs) -> jax.Array:
+        """(P,) the keys of the jittered starts of (case, start) `pairs` (P, 2), as this
+        evaluator draws them (`MultiAgentMerge.jittered_start`)."""
+        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+        return self._keys[len(self.labels) + pairs[:, 0] * self.num_starts + pairs[:, 1]]
+
     def start_episodes(self, sharing: bool, num_starts: int = 0) -> list[list[Episode]]:
         """Per case (C lists), the `layout.Episode`s of its nominal start and of its first
         `num_starts` jittered starts, the starts this evaluator plays (the same keys, through
@@ -146,14 +152,14 @@ class MultiAgentEvaluator:
         reference replays (`train.agents.mapqn.reference`)."""
         if not 0 <= num_starts <= self.num_starts:
             raise ValueError(f"num_starts must be in 0..{self.num_starts}, got {num_starts}")
-        env, c = self.trainer.env, len(self.labels)
+        env = self.trainer.env
         out = []
         for i, case in enumerate(self.cases):
             intents = [name for name, _ in case]
             triggers = [trigger for _, trigger in case]
             out.append([env.layout.nominal(intents, triggers, sharing)] + [
-                env.start_episode(self._keys[c + i * self.num_starts + j], intents, triggers,
-                                  sharing) for j in range(num_starts)])
+                env.start_episode(self.jittered_keys((i, j))[0], intents, triggers, sharing)
+                for j in range(num_starts)])
         return out
 
 
