@@ -216,6 +216,24 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
     rows = json.loads((out / "summary.json").read_text())["reference"]
     assert len(rows) == 2 * 41 and rows[-1]["case"] == "all cases"
     assert "### The same policies in highway-env" in table and "### Who crashes" in table
+    # --evaluate-run evaluates the saved checkpoint again (as after an interrupted
+    # evaluation): the same greedy figures, the training's timing kept.
+    again = tmp_path / "again"
+    first = json.loads((out / "training/eval.json").read_text())["per_run_case"]["nominal"]
+    assert reproduce.main(["--layout", "two_by_two", "--evaluate-run", str(out / "training"),
+                           "--eval-starts", "1", "--no-reference", "--no-compile-cache",
+                           "--out", str(again)]) == 0
+    second = json.loads((out / "training/eval.json").read_text())
+    assert second["per_run_case"]["nominal"]["return"] == first["return"]
+    assert "reference" not in second and "--evaluate-run" in second["timing"]["note"]
+    assert (again / "table.md").stat().st_size > 0
+    for argv, message in ((["--layout", "dense"], "trained layout 'two_by_two', not 'dense'"),
+                          (["--layout", "two_by_two", "--from-run", str(out / "training")],
+                           "give one of them")):
+        assert reproduce.main([*argv, "--evaluate-run", str(out / "training"),
+                               "--out", str(again)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err
     # The driver reads the finished folder.
     assert layout_experiment.main(["--layouts", "two_by_two", "--from-runs",
                                    "--out", str(tmp_path)]) == 0

@@ -38,6 +38,7 @@ from train.agents.pqn import config as pqn_presets
 from train.evaluation import EvalConfig
 from train.experiment import (
     ExperimentConfig,
+    ExperimentResult,
     default_run_params,
     run_experiment,
     write_json,
@@ -319,23 +320,49 @@ def main(argv: list[str] | None = None) -> int:
 def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None, log=print,
                **reference):
     """Train a layout's runs (`run_experiment` on `MultiAgentMerge`) and, unless `num_starts`
-    is None, evaluate them (`evaluate_multi_agent`; `reference`: its highway-env replay's
+    is None, evaluate them (`evaluate_trained`; `reference`: its highway-env replay's
     settings, `reference_settings`). Returns (the `ExperimentResult`, the evaluation dict or
     None: nothing trained, or the evaluation interrupted by Ctrl-C)."""
     from jaxmerge.multi_agent import MultiAgentMerge
 
-    env = MultiAgentMerge(LAYOUTS[layout])
-    result = run_experiment(experiment, env=env, log=log)
+    result = run_experiment(experiment, env=MultiAgentMerge(LAYOUTS[layout]), log=log)
+    if result.params is None or num_starts is None:
+        return result, None
+    return evaluate_trained(experiment, layout, result, num_starts, log, **reference)
+
+
+def trained_runs(training: Path):
+    """(the checkpoint, an `ExperimentResult` of its runs) of a finished multi-agent training
+    folder (its checkpoint.msgpack and run.json), for `evaluate_trained`."""
+    from train.checkpoint import load_checkpoint
+
+    checkpoint = load_checkpoint(training / "checkpoint.msgpack")
+    if checkpoint.config.algorithm != "mapqn":
+        raise ValueError(f"{training} holds {checkpoint.config.algorithm.upper()} policies, "
+                         "not a layout's multi-agent ones")
+    run = json.loads((training / "run.json").read_text())
+    return checkpoint, ExperimentResult(
+        status=run["status"], out=training, runs=[dict(r) for r in checkpoint.runs],
+        iterations_done=run["iterations_done"], timing=dict(run["timing"]), evaluation=None,
+        params=checkpoint.params)
+
+
+def evaluate_trained(experiment: ExperimentConfig, layout: str, result, num_starts: int,
+                     log=print, **reference):
+    """Evaluate a layout's trained runs (`run_layout`'s, or `trained_runs`' of a folder
+    trained before) with `evaluate_multi_agent`; Ctrl-C keeps the checkpoint and metrics.
+    Returns (`result`, its eval_s timed; the evaluation dict, or None if interrupted)."""
+    from jaxmerge.multi_agent import MultiAgentMerge
+
+    start = time.perf_counter()
     evaluation = None
-    if result.params is not None and num_starts is not None:
-        start = time.perf_counter()
-        try:
-            evaluation = evaluate_multi_agent(experiment, env, result, num_starts, log,
-                                              **reference)
-        except KeyboardInterrupt:
-            log("evaluation interrupted; the checkpoint and metrics are kept")
-            result.status += ", evaluation interrupted"
-        result.timing["eval_s"] = time.perf_counter() - start
+    try:
+        evaluation = evaluate_multi_agent(experiment, MultiAgentMerge(LAYOUTS[layout]), result,
+                                          num_starts, log, **reference)
+    except KeyboardInterrupt:
+        log("evaluation interrupted; the checkpoint and metrics are kept")
+        result.status += ", evaluation interrupted"
+    result.timing["eval_s"] = time.perf_counter() - start
     return result, evaluation
 
 

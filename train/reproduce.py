@@ -63,11 +63,13 @@ from train.dqn import (
     add_multi_agent_argument,
     check_writable,
     config_from_args,
+    evaluate_trained,
     learner_value,
     multi_agent,
     reference_settings,
     run_layout,
     setup_compile_cache,
+    trained_runs,
 )
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
 from train.experiment import ExperimentConfig, read_learner_config, run_experiment, write_json
@@ -132,6 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="no training: build the tables from a finished experiment folder "
                              "(its eval.json, config.json and run.json), e.g. a "
                              "`python -m train.dqn --preset paper --seeds 5` run")
+    parser.add_argument("--evaluate-run", type=Path, default=None,
+                        help="with --layout: no training; evaluate the policies of a finished "
+                             "training folder (its checkpoint.msgpack and run.json; e.g. after "
+                             "an interrupted evaluation) and write its eval.json and the tables")
     return parser
 
 
@@ -762,16 +768,23 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
     try:
         check_layout_args(args)
         check_writable(out)
-        if args.from_run is None:
+        if args.from_run is not None and args.evaluate_run is not None:
+            raise ValueError("--from-run reads an evaluation, --evaluate-run makes one: "
+                             "give one of them")
+        if args.evaluate_run is not None:
+            checkpoint, trained = trained_runs(args.evaluate_run)
+            config = checkpoint.config
+        elif args.from_run is None:
             config = config_from_args(args)
         else:
             training = args.from_run
             config = read_learner_config(training)
             evaluation = json.loads((training / "eval.json").read_text())
             run = json.loads((training / "run.json").read_text())
-            if getattr(config, "layout", None) != args.layout:
-                raise ValueError(f"--from-run {training} trained layout "
-                                 f"{getattr(config, 'layout', 'paper')!r}, not {args.layout!r}")
+        source = args.from_run or args.evaluate_run
+        if source is not None and getattr(config, "layout", None) != args.layout:
+            raise ValueError(f"{source} trained layout {getattr(config, 'layout', 'paper')!r}, "
+                             f"not {args.layout!r}")
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -782,15 +795,28 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
         metrics_csv = args.from_run / "metrics.csv"
     else:
         setup_compile_cache(args, log=log)
-        exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
-                               out=out / "training", evaluation=None)
-        result, evaluation = run_layout(exp, args.layout, args.eval_starts, log,
-                                        **reference_settings(args))
+        if args.evaluate_run is None:
+            exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
+                                   out=out / "training", evaluation=None)
+            result, evaluation = run_layout(exp, args.layout, args.eval_starts, log,
+                                            **reference_settings(args))
+        else:
+            exp = ExperimentConfig(learner=config,
+                                   seeds=tuple(dict.fromkeys(r["seed"] for r in trained.runs)),
+                                   sharing=(True, False), out=args.evaluate_run,
+                                   evaluation=None)
+            result, evaluation = evaluate_trained(exp, args.layout, trained, args.eval_starts,
+                                                  log, **reference_settings(args))
         if evaluation is None:
             print("no evaluation (interrupted): no table written", file=sys.stderr)
             return 130
-        timing, status, seeds = dict(result.timing), result.status, len(args.seeds)
-        timing["reproduce_wall_s"] = time.perf_counter() - wall_start
+        timing, status, seeds = dict(result.timing), result.status, len(exp.seeds)
+        if args.evaluate_run is None:
+            timing["reproduce_wall_s"] = time.perf_counter() - wall_start
+        else:
+            timing["reproduce_wall_s"] = timing["wall_s"] + timing["eval_s"]
+            timing["note"] = ("trained and evaluated by two commands (--evaluate-run): "
+                              "reproduce_wall_s is the training's wall_s plus eval_s")
         evaluation["timing"] = timing  # kept for --from-run's tables
         write_json(exp.out / "eval.json", evaluation)
         metrics_csv = exp.out / "metrics.csv"
