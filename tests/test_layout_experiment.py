@@ -237,7 +237,9 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
     # The driver reads the finished folder.
     assert layout_experiment.main(["--layouts", "two_by_two", "--from-runs",
                                    "--out", str(tmp_path)]) == 0
-    assert "| two_by_two |" in (tmp_path / "summary.md").read_text()
+    summary_md = (tmp_path / "summary.md").read_text()
+    assert "| two_by_two |" in summary_md
+    assert "| two_by_two | sender 1 IDLE | 4 |" in summary_md  # the per-intent table
     # benchmarks.layout_sweep's figures from the same files (the subprocess's wall-clock
     # made up): highway-env's replay speed extrapolated to a run, over the JAX run's time.
     summary = json.loads((out / "summary.json").read_text())

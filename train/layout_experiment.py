@@ -132,7 +132,26 @@ def layout_line(name: str, summary: dict[str, Any]) -> dict[str, Any]:
             "seeds": summary.get("seeds_per_scenario"), "status": summary.get("status"),
             "wall_s": summary.get("timing", {}).get("reproduce_wall_s",
                                                     summary.get("timing", {}).get("wall_s")),
-            "title": summary.get("title"), **{k: a[k] for k in keys}}
+            "title": summary.get("title"), **{k: a[k] for k in keys},
+            "intents": [{key: group.get(key) for key in INTENT_KEYS}
+                        for group in summary.get("groups", [])]}
+
+
+INTENT_KEYS = ("case", "cases", "effect_reward_diff", "effect_reward_diff_ci_low",
+               "effect_reward_diff_ci_high", "effect_p_better")
+
+
+def intent_markdown(lines: list[dict[str, Any]]) -> str:
+    """The sharing effect per sender and intent (each layout's summary.json "groups": the
+    cases in which that sender has that intent), one row per layout and group."""
+    out = ["| layout | sender, intent | cases | sharing effect [95% CI] | P(with > without) |",
+           "|---|---|---|---|---|"]
+    for line in lines:
+        for group in line.get("intents", []):
+            out.append(f"| {display_name(line['layout'])} | {group['case']} | "
+                       f"{group['cases']} | {_with_ci(group, 'effect_reward_diff', '+.3f')} | "
+                       f"{_num(group.get('effect_p_better'), '.2f')} |")
+    return "\n".join(out)
 
 
 def paper_line(summary: dict[str, Any], source: Path) -> dict[str, Any]:
@@ -212,7 +231,9 @@ def write_summary(out: Path, layouts: list[dict[str, Any]], paper: dict[str, Any
             "Sharing effect: return per receiver with minus without sharing. Crash %: the "
             "mean over seeds of each seed's share of cases whose nominal episode had a "
             "receiver crash (any-vehicle: any vehicle crashed), bootstrap CI over seeds.", "",
-            summary_markdown(lines), ""]
+            summary_markdown(lines), "",
+            "Per sender and intent (the cases in which that sender has that intent), nominal "
+            "start:", "", intent_markdown(layouts), ""]
     if paper is not None:
         text += [f"The paper's two-car case (first row) is Table 1's all-cases row "
                  f"({paper['source']}: one receiver, its own learner and preset, not the "
