@@ -5,7 +5,7 @@
 Needs the folder's training/checkpoint.msgpack (written by `python -m train.reproduce
 --layout NAME`; not in git, so run this where the runs were trained). It plays the runs'
 greedy policies again on the evaluator's jittered starts (`train.agents.mapqn.evaluate.
-Evaluator`, the folder's eval.json's number of starts, the same keys), and for every start
+MultiAgentEvaluator`, the folder's eval.json's number of starts, the same keys), and for every start
 (case, start) on which some run's receiver crashed it plans that start with
 `jaxmerge.layout_planning`: the receivers' joint beam search with the senders' case known (the
 cooperative ceiling of docs/multi_agent_learning.md, "The planner's yardstick"). A crash on a
@@ -32,20 +32,20 @@ from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import case_arrays
 from jaxmerge.layout_planning import LayoutPlanner, movers_arg
 from jaxmerge.multi_agent import MultiAgentMerge
-from train.agents.mapqn.evaluate import Evaluator
+from train.agents.mapqn.evaluate import MultiAgentEvaluator
 from train.agents.mapqn.train import Trainer
 from train.batched import stack_trees
 from train.checkpoint import load_checkpoint
 from train.experiment import default_run_params
 
 
-def jittered_crashes(folder: Path) -> tuple[Evaluator, list[dict], np.ndarray]:
+def jittered_crashes(folder: Path) -> tuple[MultiAgentEvaluator, list[dict], np.ndarray]:
     """(the evaluator, the runs, (R, C, n, K) bool: receiver k crashed in run r's jittered
     episode (c, s)) of a layout folder's checkpoint, with eval.json's number of starts."""
     checkpoint = load_checkpoint(folder / "training" / "checkpoint.msgpack")
     evaluation = json.loads((folder / "training" / "eval.json").read_text())
     env = MultiAgentMerge(LAYOUTS[checkpoint.config.layout])
-    evaluator = Evaluator(Trainer(checkpoint.config, env), evaluation["num_starts"],
+    evaluator = MultiAgentEvaluator(Trainer(checkpoint.config, env), evaluation["num_starts"],
                           evaluation["seed"])
     runs = list(checkpoint.runs)
     env_params = stack_trees([default_run_params(env, run) for run in runs])
@@ -53,7 +53,7 @@ def jittered_crashes(folder: Path) -> tuple[Evaluator, list[dict], np.ndarray]:
     return evaluator, runs, np.asarray(jittered["crashed"], bool)
 
 
-def solvable(evaluator: Evaluator, pairs: np.ndarray, width: int,
+def solvable(evaluator: MultiAgentEvaluator, pairs: np.ndarray, width: int,
              movers: int | None) -> np.ndarray:
     """(P,) bool: from the jittered start of each (case, start) pair, the planner's final beam
     holds a plan that merges every receiver crash-free."""
