@@ -216,6 +216,21 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
     rows = json.loads((out / "summary.json").read_text())["reference"]
     assert len(rows) == 2 * 41 and rows[-1]["case"] == "all cases"
     assert "### The same policies in highway-env" in table and "### Who crashes" in table
+    # benchmarks.layout_sweep's figures from the same files (the subprocess's wall-clock
+    # made up): highway-env's replay speed extrapolated to a run, over the JAX run's time.
+    summary = json.loads((out / "summary.json").read_text())
+    evaluation = json.loads((out / "training/eval.json").read_text())
+    process = {"command": "python -m train.reproduce", "wall_s": 40.0,
+               "load_before": [1.0], "load_after": [1.0]}
+    figures = layout_sweep.sweep_figures(process, summary, evaluation)
+    replay_rate = check["simulated_steps"] / check["seconds"]
+    assert figures["runs"] == 4 and figures["env_steps_per_run"] == 64
+    assert figures["ratio_wall"] == pytest.approx(64 / replay_rate / (40.0 / 4))
+    assert figures["ratio_train"] == pytest.approx(
+        64 / replay_rate / (summary["timing"]["train_s"] / 4))
+    text = layout_sweep.markdown({"layout": "two_by_two", "seeds": 2, "reference_seeds": 1,
+                                  "date": "today", "machine": "this one", "sweep": figures})
+    assert text.startswith(layout_sweep.SECTION) and "**met** (0.7 min)" in text
     # --evaluate-run evaluates the saved checkpoint again (as after an interrupted
     # evaluation): the same greedy figures, the training's timing kept.
     again = tmp_path / "again"
@@ -240,21 +255,6 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
     summary_md = (tmp_path / "summary.md").read_text()
     assert "| two_by_two |" in summary_md
     assert "| two_by_two | sender 1 IDLE | 4 |" in summary_md  # the per-intent table
-    # benchmarks.layout_sweep's figures from the same files (the subprocess's wall-clock
-    # made up): highway-env's replay speed extrapolated to a run, over the JAX run's time.
-    summary = json.loads((out / "summary.json").read_text())
-    evaluation = json.loads((out / "training/eval.json").read_text())
-    process = {"command": "python -m train.reproduce", "wall_s": 40.0,
-               "load_before": [1.0], "load_after": [1.0]}
-    figures = layout_sweep.sweep_figures(process, summary, evaluation)
-    replay_rate = check["simulated_steps"] / check["seconds"]
-    assert figures["runs"] == 4 and figures["env_steps_per_run"] == 64
-    assert figures["ratio_wall"] == pytest.approx(64 / replay_rate / (40.0 / 4))
-    assert figures["ratio_train"] == pytest.approx(
-        64 / replay_rate / (summary["timing"]["train_s"] / 4))
-    text = layout_sweep.markdown({"layout": "two_by_two", "seeds": 2, "reference_seeds": 1,
-                                  "date": "today", "machine": "this one", "sweep": figures})
-    assert text.startswith(layout_sweep.SECTION) and "**met** (0.7 min)" in text
 
 
 def test_tuning_table_reads_each_settings_folder(tmp_path):
