@@ -100,9 +100,18 @@ def vehicle_corners(position, heading, length: float = VEHICLE_LENGTH,
     return np.stack([x, y], axis=-1)
 
 
-def _colours(crashed: np.ndarray, alpha: float) -> np.ndarray:
-    """(..., 6, 4) RGBA per vehicle: its slot's colour, red when crashed (`get_color`)."""
-    slot = np.array([_rgb(c) for c in SLOT_COLOURS])
+def layout_colours(layout) -> tuple[tuple[int, int, int], ...]:
+    """The slot colours of a `jaxmerge.layout.Layout`'s vehicles (`road.vehicles` order):
+    receivers green, senders yellow, humans blue, as the paper's AV 1, AV 2 and humans."""
+    return ((GREEN,) * layout.num_receivers + (YELLOW,) * layout.num_senders
+            + (BLUE,) * layout.num_humans)
+
+
+def _colours(crashed: np.ndarray, alpha: float,
+             slot_colours: Sequence[Sequence[int]] = SLOT_COLOURS) -> np.ndarray:
+    """(..., N, 4) RGBA per vehicle: its slot's colour (`slot_colours`, N of them; the
+    paper's six by default), red when crashed (`get_color`)."""
+    slot = np.array([_rgb(c) for c in slot_colours])
     rgb = np.where(crashed[..., None], np.array(_rgb(RED)), slot)
     return np.concatenate([rgb, np.full(rgb.shape[:-1] + (1,), alpha)], axis=-1)
 
@@ -165,14 +174,14 @@ def draw_road(ax) -> None:
 
 
 def draw_vehicles(ax, position, heading, crashed=None, alpha: float = 1.0,
-                  zorder: float = 4) -> None:
+                  zorder: float = 4, slot_colours=SLOT_COLOURS) -> None:
     """Rectangles of the vehicles: position (..., 6, 2) m, heading (..., 6) rad, crashed
     (..., 6) bool (None: none); leading axes (e.g. time) draw several states at once."""
     position = np.asarray(position, np.float64)
     heading = np.asarray(heading, np.float64)
     crashed = np.zeros(heading.shape, bool) if crashed is None else np.asarray(crashed, bool)
     corners = vehicle_corners(position, heading).reshape(-1, 4, 2)
-    colours = _colours(crashed, alpha).reshape(-1, 4)
+    colours = _colours(crashed, alpha, slot_colours).reshape(-1, 4)
     edges = np.concatenate([np.zeros((len(colours), 3)), colours[:, 3:]], axis=-1)
     ax.add_collection(PolyCollection(corners, facecolors=colours, edgecolors=edges,
                                      linewidths=0.5, zorder=zorder))
@@ -184,12 +193,14 @@ def draw_state(ax, position, heading, crashed=None) -> None:
     draw_vehicles(ax, position, heading, crashed)
 
 
-def draw_episode(ax, positions, headings, crashed=None) -> None:
+def draw_episode(ax, positions, headings, crashed=None, slot_colours=SLOT_COLOURS) -> None:
     """The road, the last of T states at full opacity, the T - 1 before it faded (older ones
     fainter) and each vehicle's path through its centres.
 
     Args:
-        positions: (T, 6, 2) m; headings: (T, 6) rad; crashed: (T, 6) bool or None.
+        positions: (T, N, 2) m; headings: (T, N) rad; crashed: (T, N) bool or None.
+        slot_colours: N RGB colours, one per vehicle slot (the paper's six by default;
+            `layout_colours` for a layout).
     """
     positions = np.asarray(positions, np.float64)
     headings = np.asarray(headings, np.float64)
@@ -197,12 +208,13 @@ def draw_episode(ax, positions, headings, crashed=None) -> None:
     draw_road(ax)
     past = len(positions) - 1
     for t, alpha in enumerate(np.linspace(*PAST_ALPHA, past)):
-        draw_vehicles(ax, positions[t], headings[t], crashed[t], alpha=float(alpha), zorder=3)
+        draw_vehicles(ax, positions[t], headings[t], crashed[t], alpha=float(alpha), zorder=3,
+                      slot_colours=slot_colours)
     if past:
         paths = np.swapaxes(positions, 0, 1)  # (6, T, 2)
-        slot_colours = _colours(np.zeros(sc.NUM_VEHICLES, bool), 0.8)
-        ax.add_collection(LineCollection(paths, colors=slot_colours, linewidths=0.8, zorder=3.5))
-    draw_vehicles(ax, positions[-1], headings[-1], crashed[-1])
+        path_colours = _colours(np.zeros(len(slot_colours), bool), 0.8, slot_colours)
+        ax.add_collection(LineCollection(paths, colors=path_colours, linewidths=0.8, zorder=3.5))
+    draw_vehicles(ax, positions[-1], headings[-1], crashed[-1], slot_colours=slot_colours)
 
 
 def episode_image(positions, headings, crashed=None, pixels_per_metre: float = 2.6) -> np.ndarray:
@@ -220,7 +232,8 @@ def figure2(panels: Sequence[Sequence[dict]], xlim: tuple[float, float] = (120.0
 
     Args:
         panels: rows (all of the same length) of panels, each {"title": str, "positions":
-            (T, 6, 2) m, "headings": (T, 6) rad, "crashed": (T, 6) bool}: an episode up to
+            (T, N, 2) m, "headings": (T, N) rad, "crashed": (T, N) bool, optionally
+            "slot_colours" (N RGB; the paper's six by default)}: an episode up to
             its snapshot.
         xlim: the road's x range shown (m).
         panel_width: inches per panel.
@@ -233,7 +246,8 @@ def figure2(panels: Sequence[Sequence[dict]], xlim: tuple[float, float] = (120.0
     axes = fig.subplots(rows, cols, squeeze=False)
     for row, row_axes in zip(panels, axes, strict=True):
         for panel, ax in zip(row, row_axes, strict=True):
-            draw_episode(ax, panel["positions"], panel["headings"], panel["crashed"])
+            draw_episode(ax, panel["positions"], panel["headings"], panel["crashed"],
+                         panel.get("slot_colours", SLOT_COLOURS))
             _frame(ax, xlim, ROAD_YLIM)
             ax.set_aspect("equal")  # metres alike on both axes: the rectangles keep their shape
             ax.set_title(panel["title"], fontsize=9)

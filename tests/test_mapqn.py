@@ -24,6 +24,7 @@ from train.agents.mapqn.evaluate import (
     PER_EPISODE,
     PER_RECEIVER,
     MultiAgentEvaluator,
+    greedy_episode,
     slot_names,
     summarise,
 )
@@ -254,6 +255,27 @@ def test_greedy_evaluation_on_every_case(tiny, tiny_evaluation):
     # The same seed's runs of one scenario evaluate alike, from the same starts.
     again, _ = evaluator(state.params, env_params)
     np.testing.assert_array_equal(again["return"], nominal["return"])
+
+
+def test_a_recorded_episode_is_the_evaluated_one_with_its_vehicles(tiny, tiny_evaluation):
+    trainer, _, _, _, state, _ = tiny
+    evaluator, nominal, _ = tiny_evaluation
+    layout = trainer.env.layout
+    params = jax.tree.map(lambda x: x[0], state.params)  # run 0: seed 0 with sharing
+    case = 26  # a case whose untrained receivers crash or not: the figures must agree
+    names, triggers = zip(*evaluator.cases[case], strict=True)
+    obs, start = trainer.env.reset_to(layout.nominal(names, triggers, True))
+    episode = jax.device_get(greedy_episode(trainer, params, obs, start, record=True))
+    np.testing.assert_array_equal(episode["return"], nominal["return"][0, case])
+    np.testing.assert_array_equal(episode["actions"], nominal["actions"][0, case])
+    path, n = episode["trajectory"], layout.num_vehicles
+    assert path["position"].shape == (sc.MAX_EPISODE_STEPS, n, 2)
+    assert path["heading"].shape == path["crashed"].shape == (sc.MAX_EPISODE_STEPS, n)
+    # The recorded crashes are the evaluation's, and the vehicles stand still after the end.
+    np.testing.assert_array_equal(path["crashed"].any(axis=0), episode["vehicle_crashed"])
+    end = int((episode["actions"] >= 0).any(axis=1).sum())
+    np.testing.assert_array_equal(path["position"][end - 1:], np.broadcast_to(
+        path["position"][end - 1], path["position"][end - 1:].shape))
 
 
 REPLAYED_CASES = (0, 13, 26, 39)  # of two_by_two's 40: each of AV 2's intents once

@@ -134,3 +134,17 @@ def test_episode_image_and_figure2_layout():
     assert len(fig.axes) == 6 and all(ax.get_title() == "t" for ax in fig.axes)
     with pytest.raises(ValueError):  # rows of different lengths
         render.figure2([[panel, panel], [panel]])
+
+
+def test_a_layout_draws_with_its_own_slot_colours():
+    from jaxmerge.layout import LAYOUTS
+
+    layout = LAYOUTS["two_by_two"]
+    colours = render.layout_colours(layout)
+    assert colours == (render.GREEN,) * 2 + (render.YELLOW,) * 2 + (render.BLUE,) * 4
+    n = layout.num_vehicles
+    positions = np.stack([np.stack([np.linspace(100, 300, n) + 5 * t, np.zeros(n)], -1)
+                          for t in range(3)])
+    fig = render.figure2([[{"title": "x", "positions": positions, "headings": np.zeros((3, n)),
+                            "crashed": np.zeros((3, n), bool), "slot_colours": colours}]])
+    assert fig.get_axes()[0].get_title() == "x"

@@ -72,10 +72,14 @@ def layout_cases(layout) -> tuple[list[str], np.ndarray, np.ndarray]:
     return [case_label(case) for case in sender_cases(layout)], intents, triggers
 
 
-def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_STEPS):
+def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_STEPS,
+                   record: bool = False):
     """One greedy episode of the K receivers from (obs (K, V, F), state), without reset
     (unbatched; vmap it). Returns the module docstring's figures: (K,) per receiver,
-    "vehicle_crashed" (N,), "actions" (max_steps, K), () per episode."""
+    "vehicle_crashed" (N,), "actions" (max_steps, K), () per episode; with `record`, also
+    "trajectory": the vehicles after each policy step, {"position" (max_steps, N, 2) m,
+    "heading" (max_steps, N) rad, "crashed" (max_steps, N)} (frozen once no receiver is
+    active, as the episode has ended for the evaluation)."""
     env, k = trainer.env, trainer.num_agents
 
     def body(carry, _):
@@ -83,15 +87,26 @@ def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_
         action = jnp.where(active, trainer.greedy_policy(params, obs, env.avail_actions(state)),
                            sc.ACTION_ID["IDLE"])
         applied = jnp.where(jnp.any(active), action, -1).astype(jnp.int8)
-        obs, state, reward, terminated, truncated, info = env.transition(state, action)
-        totals, active = count_step(totals, active, state, reward, terminated, truncated, info)
-        return (obs, state, active, totals), applied
+        obs, next_state, reward, terminated, truncated, info = env.transition(state, action)
+        ongoing = jnp.any(active)
+        totals, active = count_step(totals, active, next_state, reward, terminated, truncated,
+                                    info)
+        if not record:
+            return (obs, next_state, active, totals), applied
+        # Recorded episodes stop at their end (the evaluation's figures ignore what follows).
+        next_state = jax.tree.map(lambda new, old: jnp.where(ongoing, new, old), next_state,
+                                  state)
+        v = next_state.vehicles
+        return (obs, next_state, active, totals), (applied, {
+            "position": v.position, "heading": v.heading, "crashed": v.crashed})
 
     totals = receiver_totals(k, state.vehicles.crashed.shape[0])
-    (_, _, _, totals), actions = jax.lax.scan(
+    (_, _, _, totals), out = jax.lax.scan(
         body, (obs, state, jnp.ones((k,), bool), totals), None, length=max_steps)
-    return {**totals, "any_crash": jnp.any(totals["vehicle_crashed"]),
-            "team_return": jnp.sum(totals["return"]), "actions": actions}
+    actions, trajectory = out if record else (out, None)
+    result = {**totals, "any_crash": jnp.any(totals["vehicle_crashed"]),
+              "team_return": jnp.sum(totals["return"]), "actions": actions}
+    return result if trajectory is None else {**result, "trajectory": trajectory}
 
 
 class MultiAgentEvaluator:
