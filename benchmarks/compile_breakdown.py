@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
-import functools
 import re
 import time
 from unittest import mock
@@ -33,7 +32,7 @@ from unittest import mock
 import jax
 
 from benchmarks.env_throughput import make_layout_rollout
-from benchmarks.profile_substep import function_scopes
+from benchmarks.profile_substep import function_scopes, scoped
 from jaxmerge import dynamics
 from jaxmerge.multi_agent import MultiAgentMerge
 
@@ -46,24 +45,13 @@ SCOPED = ("collision", "control", "kinematics", "road", "traffic", "dynamics",
 NO_SCOPE = "-"
 
 
-def _scoped(owner, name: str):
-    function = getattr(owner, name)
-    scope = f"{getattr(owner, '__name__', '').rsplit('.', 1)[-1]}.{name}"
-
-    @functools.wraps(function)
-    def wrapped(*args, **kwargs):
-        with jax.named_scope(scope):
-            return function(*args, **kwargs)
-    return wrapped
-
-
 def all_scopes():
     """`profile_substep.function_scopes`, plus the steps of `STEP_FUNCTIONS`."""
     stack = contextlib.ExitStack()
     stack.enter_context(function_scopes())
     for owner, names in STEP_FUNCTIONS.items():
         for name in names:
-            stack.enter_context(mock.patch.object(owner, name, _scoped(owner, name)))
+            stack.enter_context(mock.patch.object(owner, name, scoped(owner, name)))
     return stack
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.env_throughput import machine, write_section
-from benchmarks.time_to_table1 import format_duration, run_logged
+from benchmarks.time_to_table1 import format_duration, positive_int, run_logged
 
 RAW = Path(__file__).with_name("layout_sweep.json")
 SECTION = "## Time to a layout table"
@@ -135,13 +135,6 @@ def benchmark(args: argparse.Namespace, log=print) -> dict[str, Any]:
             "sweep": sweep_figures(process, summary, evaluation)}
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def main(argv: list[str] | None = None) -> int:
     from jaxmerge.layout import LAYOUTS
 
@@ -150,8 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--layout", default="two_by_two",
                         help=f"a multi-agent layout ({', '.join(LAYOUTS)})")
-    parser.add_argument("--seeds", type=_positive, default=20, help="seeds per scenario")
-    parser.add_argument("--reference-seeds", type=_positive, default=2,
+    parser.add_argument("--seeds", type=positive_int, default=20, help="seeds per scenario")
+    parser.add_argument("--reference-seeds", type=positive_int, default=2,
                         help="seeds per scenario replayed in highway-env (the peer)")
     parser.add_argument("--keep", type=Path, default=None,
                         help="keep the sweep's results folder (train.reproduce --layout's "

@@ -37,10 +37,10 @@ SCOPED_MODULES = (collision, control, kinematics, road, traffic)
 OTHER = "decide / other"
 
 
-def _scoped(module, name):
-    """module.name traced under a named scope "module.name"."""
-    function = getattr(module, name)
-    scope = f"{module.__name__.rsplit('.', 1)[-1]}.{name}"
+def scoped(owner, name: str):
+    """owner.name (owner: a module or a class) traced under a named scope "owner.name"."""
+    function = getattr(owner, name)
+    scope = f"{owner.__name__.rsplit('.', 1)[-1]}.{name}"
 
     @functools.wraps(function)
     def wrapped(*args, **kwargs):
@@ -56,7 +56,7 @@ def function_scopes():
         for name, value in vars(module).items():
             if (callable(value) and not name.startswith("_") and not isinstance(value, type)
                     and getattr(value, "__module__", None) == module.__name__):
-                stack.enter_context(mock.patch.object(module, name, _scoped(module, name)))
+                stack.enter_context(mock.patch.object(module, name, scoped(module, name)))
     return stack
 
 

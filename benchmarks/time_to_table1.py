@@ -458,7 +458,7 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     return algorithm, field, parsed
 
 
-def _positive(text: str) -> int:
+def positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
@@ -469,13 +469,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.time_to_table1", description=__doc__.split("\n")[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--seeds", type=_positive, default=20,
+    parser.add_argument("--seeds", type=positive_int, default=20,
                         help="seeds per scenario of the default and rejax rows")
-    parser.add_argument("--fast-seeds", type=_positive, default=5,
+    parser.add_argument("--fast-seeds", type=positive_int, default=5,
                         help="seeds per scenario of the fast preset (slow)")
     parser.add_argument("--eval-starts", type=int, default=EvalConfig.num_starts,
                         help="jittered starts per case and run in the evaluation")
-    parser.add_argument("--sb3-steps", type=_positive, default=None,
+    parser.add_argument("--sb3-steps", type=positive_int, default=None,
                         help="the paper's stack's short run (default: benchmarks.sb3_baseline's"
                              " 3,000), extrapolated to 40,000 steps")
     parser.add_argument("--skip", action="append", choices=sorted(LEARNERS), default=[],
