@@ -1,6 +1,6 @@
 """Compile time of the layouts' rollouts against the vehicle count, each in a fresh process.
 
-Issue 16's target: at 16 vehicles the compilation at most 2x the paper layout's. One compile
+The target: at 16 vehicles the compilation at most 2x the paper layout's. One compile
 is timed per Python process (`env_throughput`'s rollout of a layout: 4096 envs, 16
 auto-resetting random policy steps, `.lower(key).compile()`, no persistent cache), so that
 nothing compiled earlier is reused; the layouts alternate within each round, so that a change

@@ -36,8 +36,8 @@ from benchmarks.time_to_table1 import format_duration, positive_int, run_logged
 
 RAW = Path(__file__).with_name("layout_sweep.json")
 SECTION = "## Time to a layout table"
-TARGET_WALL_S = 600.0  # issue 18: a 20-seed sweep of one layout in at most 10 minutes
-TARGET_RATIO = 100.0  # issue 18: per run at least 100x highway-env's multi-agent reference
+TARGET_WALL_S = 600.0  # the target: a 20-seed sweep of one layout in at most 10 minutes
+TARGET_RATIO = 100.0  # the target: per run at least 100x highway-env's multi-agent reference
 
 
 def sweep_command(layout: str, seeds: int, out: Path, cache: Path,

@@ -1,9 +1,18 @@
-"""Every relative link in the documents resolves: README.md, docs/**/*.md and every Markdown
-file they link to (transitively), to files that exist and, for `file.md#anchor`, to a heading
-of that file under GitHub's anchor rules (`github_anchor`).
+"""The documents point at what exists.
 
-Links inside code (fenced blocks, `inline code`) are not links; absolute URLs are not checked
-(the tests run offline). Also: `.ci/run` runs the front page's set-up and test commands."""
+- Links: every relative link in README.md, docs/**/*.md, train/results/README.md,
+  benchmarks/RESULTS.md and every Markdown file they link to (transitively) resolves, to a file
+  that exists and, for `file.md#anchor`, to a heading of that file under GitHub's anchor rules
+  (`github_anchor`). Links inside code (fenced blocks, `inline code`) are not links; absolute
+  URLs are not checked (the tests run offline).
+- Cited paths: every repository path those documents name in prose or inline code (`cited_paths`:
+  it starts with a top-level folder, `train/results/table1.md`, or is a top-level file such as
+  `pyproject.toml`; paths are from the repository root wherever the document is) exists; a
+  pattern with `*` matches at least one file. Skipped: fenced blocks (commands, whose outputs
+  need not exist), paths with a `<placeholder>`, `commit:path` (a file of another commit, for
+  `git show`), gymnasium ids (`jaxmerge/IntentMerge-v0`), paths under runs/ (no such prefix).
+- No tracker numbers ("issue 18", "#18"): they mean nothing to a reader.
+- `.ci/run` runs the front page's set-up and test commands."""
 
 from __future__ import annotations
 
@@ -14,7 +23,12 @@ from urllib.parse import unquote
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-ENTRY_POINTS = ("README.md", "docs")
+ENTRY_POINTS = ("README.md", "docs", "train/results/README.md", "benchmarks/RESULTS.md")
+# A cited path starts with one of these folders or is one of these top-level files.
+TOP_LEVEL_FOLDERS = ("jaxmerge", "train", "tests", "parity_tests", "benchmarks", "notebooks",
+                     "scripts", "docs", "results", ".ci")
+TOP_LEVEL_FILES = ("pyproject.toml", "setup.cfg", "setup.py", "Makefile", "LICENSE",
+                   ".gitignore")
 
 FENCE = re.compile(r"^\s*(```|~~~)")
 INLINE_CODE = re.compile(r"(`+)(?:(?!\1).)+?\1")
@@ -80,6 +94,62 @@ def links(path: Path) -> list[tuple[int, str]]:
     return out
 
 
+# A path: a top-level folder and what follows it (path characters, `*` for a pattern, `<>` for a
+# placeholder), or a top-level file; not inside a longer path, a URL, or `commit:path`.
+_FOLDER = "|".join(re.escape(f) + "/" for f in TOP_LEVEL_FOLDERS)
+_FILE = "|".join(re.escape(f) for f in TOP_LEVEL_FILES)
+CITED_PATH = re.compile(
+    rf"(?<![\w./:~$-])((?:{_FOLDER})[\w./*<>{{}}+-]*|(?:{_FILE})(?![\w-]|\.\w))")
+GYMNASIUM_ID = re.compile(r"^jaxmerge/[A-Z][\w-]*-v\d+$")
+LINK_TARGET = re.compile(r"\]\(\s*(?:<[^>]*>|[^)\s]+)(?:\s+\"[^\"]*\")?\s*\)")
+TRACKER = re.compile(r"\b(?:issues?|pull requests?|PRs?|tickets?)\s+#?\d+|(?<![\w&/])#\d+\b",
+                     re.IGNORECASE)
+
+
+def cited_paths(path: Path) -> list[tuple[int, str]]:
+    """(line number, path) of every repository path a Markdown file names outside fenced code
+    blocks: in prose and in inline code, link targets excluded (`broken_links` checks those)."""
+    out = []
+    for number, line in _prose_lines(path.read_text()):
+        line = LINK_TARGET.sub("]", line)
+        for match in CITED_PATH.finditer(line):
+            cited = match.group(1).rstrip(".,;:")
+            if cited.endswith("**"):  # bold around a path
+                cited = cited.rstrip("*")
+            if "<" in cited or ">" in cited or "{" in cited or GYMNASIUM_ID.match(cited):
+                continue
+            out.append((number, cited))
+    return out
+
+
+def missing_paths(files, root: Path = ROOT) -> list[str]:
+    """Every cited path of `files` that names nothing in the repository: 'file:line: path'."""
+    problems = []
+    for path in files:
+        path = Path(path).resolve()
+        for number, cited in cited_paths(path):
+            where = f"{path.relative_to(root)}:{number}: {cited}"
+            if "*" in cited:
+                if not any(root.glob(cited.rstrip("/"))):
+                    problems.append(f"{where} (no file matches)")
+            elif not (root / cited).exists():
+                problems.append(f"{where} (no such file or folder)")
+            elif cited.endswith("/") and not (root / cited).is_dir():
+                problems.append(f"{where} (not a folder)")
+    return problems
+
+
+def tracker_references(files, root: Path = ROOT) -> list[str]:
+    """Every tracker number ("issue 18", "#18") in `files`, code included: 'file:line: text'."""
+    problems = []
+    for path in files:
+        path = Path(path).resolve()
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            problems += [f"{path.relative_to(root)}:{number}: {m.group(0)}"
+                         for m in TRACKER.finditer(line)]
+    return problems
+
+
 def is_external(target: str) -> bool:
     return re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", target) is not None or target.startswith("//")
 
@@ -128,6 +198,44 @@ def test_every_relative_link_resolves():
     assert ROOT / "README.md" in files and len(files) >= 2
     problems = broken_links(files)
     assert not problems, "broken links:\n" + "\n".join(problems)
+
+
+def test_every_cited_path_exists():
+    files = documents()
+    assert all(f.exists() for f in files), [str(f) for f in files if not f.exists()]
+    assert len(set().union(*({p for _, p in cited_paths(f)} for f in files))) > 50
+    problems = missing_paths(files)
+    assert not problems, "cited paths that do not exist:\n" + "\n".join(problems)
+
+
+def test_no_document_cites_a_tracker_number():
+    problems = tracker_references(documents())
+    assert not problems, "tracker numbers (say what was meant instead):\n" + "\n".join(problems)
+
+
+def test_the_check_finds_missing_paths_and_tracker_numbers(tmp_path):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "train" / "results").mkdir(parents=True)
+    (tmp_path / "train" / "results" / "a.json").write_text("{}")
+    (tmp_path / "pyproject.toml").write_text("")
+    (tmp_path / "README.md").write_text(
+        "`train/results/a.json`, train/results/, **train/results/a.json**, `train/results/*.json`\n"
+        "`pyproject.toml`, `train/results/<name>/`, `abc123:train/results/gone.json`\n"
+        "`jaxmerge/IntentMerge-v0`, `runs/x/eval.json`, ~/.cache/jaxmerge/xla, https://x.org/docs/y\n"
+        "[a link's text](train/results/not-checked-here.json), `tests/test_x.py:12`\n"
+        "```\npython -m train.reproduce --out train/results/fresh\n```\n"
+        "docs/missing.md and `train/results/*.csv` and train/results/a.json/ and setup.cfg.\n"
+        "Issue 18 asked it; issues 3 and 4; see #12; PR #7; not: a (#) cell, 2 # 3, &#8212;\n")
+    readme = tmp_path / "README.md"
+    assert missing_paths([readme], root=tmp_path) == [
+        "README.md:4: tests/test_x.py (no such file or folder)",
+        "README.md:8: docs/missing.md (no such file or folder)",
+        "README.md:8: train/results/*.csv (no file matches)",
+        "README.md:8: train/results/a.json/ (not a folder)",
+        "README.md:8: setup.cfg (no such file or folder)",
+    ]
+    assert [p.split(": ", 1)[1] for p in tracker_references([readme], root=tmp_path)] == [
+        "Issue 18", "issues 3", "#12", "PR #7"]
 
 
 def test_the_check_finds_broken_links_and_anchors(tmp_path):
