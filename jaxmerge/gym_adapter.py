@@ -11,7 +11,9 @@
 reward, termination and info keys, and the same scenario for the same `reset(seed=...)` (it
 draws `Scenario.sample(self.np_random, ...)` as the reference does). Its step is
 `IntentMerge.transition`, which does not auto-reset: after `terminated` or `truncated` the
-caller resets, as gymnasium expects. Values agree with the reference to float32 rounding
+caller resets, as gymnasium expects, and a `step` before that `reset` is a `RuntimeError` saying
+so (gymnasium leaves such a step undefined; highway-env would drive the finished episode on,
+past its 20 policy steps). Values agree with the reference to float32 rounding
 (tests/test_gym_adapter.py, from the parity figures in docs/parity.md).
 
 `IntentMergeVectorEnv` steps `num_envs` episodes of the training distribution in one jitted,
@@ -22,6 +24,10 @@ envs that go on, as `SyncVectorEnv` in SAME_STEP mode) and its totals in
 ``infos["final_info"]`` (``episode_return``, ``episode_length``, ``crashed``, ``merged``,
 ``sender_return``: AV 2's return), each with its mask (``"_final_obs"``, ``"_final_info"``);
 both keys are absent when no env is done.
+
+Inputs are checked on the host (`jaxmerge.inputs`): actions are integer meta-actions 0..4 (bools,
+floats, NaN, None and strings are refused), seeds None or ints >= 0 (numpy's `SeedSequence`
+takes any size), `sharing` a bool; each refusal is a one-line `ValueError` naming the input.
 
 Inputs and outputs are numpy (float32 observations, float64 rewards, as gymnasium's vector
 envs return them), so any gymnasium or Stable-Baselines3 consumer works unchanged. The jitted
@@ -45,13 +51,13 @@ from gymnasium.vector.utils import batch_space
 from jaxmerge import render
 from jaxmerge import scenario as sc
 from jaxmerge.env import IntentMerge
+from jaxmerge.inputs import check_actions, check_flag, check_seed
 from jaxmerge.state import EnvParams
 
 _ENV = IntentMerge()
 # The merge's figures in a step's info, as `jaxmerge.reference.MERGE_INFO_KEYS` (the test
 # compares the info keys with the reference's): None where the JAX env has NaN.
 _MERGE_INFO_KEYS = ("front_gap", "rear_gap", "front_speed", "rear_speed", "speed_at_merge")
-_ACTION_NAMES = ", ".join(f"{i} {name}" for i, name in enumerate(sc.ACTIONS))
 
 
 def observation_space() -> spaces.Box:
@@ -62,23 +68,6 @@ def observation_space() -> spaces.Box:
 def action_space() -> spaces.Discrete:
     """One env's action space: highway-env's five meta-actions (`scenario.ACTIONS`)."""
     return spaces.Discrete(len(sc.ACTIONS))
-
-
-def check_actions(actions, num_envs: int | None = None) -> np.ndarray:
-    """`actions` as int32 meta-actions, or a ValueError saying what is wrong.
-
-    Args:
-        actions: one integer (num_envs None) or an integer array of shape (num_envs,), each in
-            0..4. Bools, floats and strings are refused even where numpy would convert them.
-    """
-    array = np.asarray(actions)
-    shape = () if num_envs is None else (num_envs,)
-    if (array.shape != shape or not np.issubdtype(array.dtype, np.integer)
-            or np.any(array < 0) or np.any(array >= len(sc.ACTIONS))):
-        wanted = "an integer" if num_envs is None else f"an integer array of shape {shape}"
-        raise ValueError(f"actions {actions!r} are not meta-actions: give {wanted} with values "
-                         f"in 0..{len(sc.ACTIONS) - 1} ({_ACTION_NAMES})")
-    return array.astype(np.int32)
 
 
 # ------------------------------------------------------------------------------ compiled
@@ -132,13 +121,15 @@ class IntentMergeGymEnv(gymnasium.Env):
         self.action_space = action_space()
         self.render_mode = render_mode
         self._fixed_scenario = scenario
-        self._sharing = bool(sharing)
+        self._sharing = bool(check_flag(sharing, "sharing"))
         self.scenario = scenario or sc.Scenario.nominal("IDLE", sharing=self._sharing)
         self.state = None
+        self._episode_over = False  # terminated or truncated: the next call must be reset()
         self._history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)  # seeds self.np_random, from which the scenario is drawn
+        # Seeds self.np_random, from which the scenario is drawn.
+        super().reset(seed=check_seed(seed, limit=None))
         options = dict(options or {})
         episode_scenario = options.pop("scenario", None)
         if options:
@@ -154,6 +145,7 @@ class IntentMergeGymEnv(gymnasium.Env):
             self.scenario = sc.Scenario.sample(self.np_random, sharing=self._sharing)
         # Eager, not jitted: a Scenario is a host value, and its start costs milliseconds.
         obs, self.state = _ENV.reset_to(self.scenario)
+        self._episode_over = False
         self._history = []
         self._record()
         s = self.scenario
@@ -164,12 +156,16 @@ class IntentMergeGymEnv(gymnasium.Env):
     def step(self, action):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
+        if self._episode_over:
+            raise RuntimeError("the episode has ended (terminated or truncated): call reset() "
+                               "before step()")
         action = check_actions(action)
         obs, self.state, reward, terminated, truncated, info = _transition(self.state, action)
         obs, reward, terminated, truncated, info, step_count, speed = jax.device_get(
             (obs, reward, terminated, truncated, info, self.state.step_count,
              self.state.speed[0]))
         self._record()
+        self._episode_over = bool(terminated or truncated)
         info = {
             "action": int(action),
             "sender_action": int(info["sender_action"]),
@@ -231,12 +227,13 @@ class IntentMergeVectorEnv(gymnasium.vector.VectorEnv):
         self.single_action_space = action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.params = EnvParams(sharing=jnp.asarray(bool(sharing)), jitter=jnp.asarray(True))
+        self.params = EnvParams(sharing=jnp.asarray(bool(check_flag(sharing, "sharing"))),
+                                jitter=jnp.asarray(True))
         self.state = None
         self._key = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)  # seeds self.np_random when a seed is given
+        super().reset(seed=check_seed(seed, limit=None))  # seeds self.np_random when given
         if options:
             raise ValueError(f"the vector env takes no reset options, got {sorted(options)}")
         # The JAX key is drawn from np_random, so that a seed fixes every episode after it.
@@ -247,7 +244,7 @@ class IntentMergeVectorEnv(gymnasium.vector.VectorEnv):
     def step(self, actions):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        actions = check_actions(actions, self.num_envs)
+        actions = check_actions(actions, (self.num_envs,), "actions")
         self._key, obs, self.state, reward, terminated, truncated, final = _batch_step(
             self._key, self.state, actions, self.params)
         obs, reward, terminated, truncated, final = jax.device_get(

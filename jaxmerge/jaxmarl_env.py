@@ -13,6 +13,13 @@ Rewards are per receiver; nothing is summed into ``"__all__"`` (a team reward is
 learner's choice). The senders' rewards are in ``infos["sender_reward"]`` (M,).
 `observation_spaces` / `action_spaces` are small stand-ins with JaxMARL's `shape`, `n`,
 `dtype` attributes. For a batch of agents on a leading axis, use `MultiAgentMerge` directly.
+
+Action values are not checked inside `step`: under jit they are traced, without values, and
+an id outside 0..4 matches no meta-action (the vehicle drives as with IDLE). `check_actions`
+checks a dict of them on the host (`jaxmerge.inputs.check_actions` per agent: integer
+meta-actions 0..4, any batch shape); `step` itself checks what tracing sees: one entry per
+agent, of an integer dtype (a float would be truncated). Each refusal is a one-line
+`ValueError`, as for an unknown layout name or a `sharing` that is not a bool.
 """
 
 from __future__ import annotations
@@ -21,9 +28,12 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxmerge import scenario as sc
-from jaxmerge.layout import LAYOUTS, Layout
+from jaxmerge.inputs import check_actions as check_action_array
+from jaxmerge.inputs import check_flag
+from jaxmerge.layout import Layout, layout_named
 from jaxmerge.multi_agent import MultiAgentMerge, MultiAgentState
 from jaxmerge.state import EnvParams
 
@@ -44,13 +54,18 @@ class Box:
 
 
 class MergeMARL:
-    """JaxMARL-style multi-agent env over a layout (module docstring)."""
+    """JaxMARL-style multi-agent env over a layout (module docstring).
+
+    Args:
+        layout: a `Layout` or the name of one in `LAYOUTS` (one-line ValueError otherwise).
+        sharing, jitter: bools (a traced bool too: one program for both scenarios).
+    """
 
     def __init__(self, layout: Layout | str = "two_by_two", sharing: bool = True,
                  jitter: bool = True):
-        layout = LAYOUTS[layout] if isinstance(layout, str) else layout
-        self.env = MultiAgentMerge(layout)
-        self.params = EnvParams(sharing=jnp.asarray(sharing), jitter=jnp.asarray(jitter))
+        self.env = MultiAgentMerge(layout_named(layout))
+        self.params = EnvParams(sharing=jnp.asarray(check_flag(sharing, "sharing")),
+                                jitter=jnp.asarray(check_flag(jitter, "jitter")))
         self.agents = list(self.env.agents)
         self.num_agents = len(self.agents)
         self.agent_classes = {"receiver": list(self.agents)}
@@ -71,9 +86,37 @@ class MergeMARL:
         obs, state = self.env.reset(key, self.params)
         return self._named(obs), state
 
+    def check_actions(self, actions: dict) -> dict:
+        """`actions` (one int32 array per agent, of one common shape: () or a batch's) checked
+        on the host, for `step`, which cannot check traced values; a one-line ValueError naming
+        the agent, the value and the rule otherwise."""
+        self._check_agents(actions)
+        shape = np.shape(actions[self.agents[0]])
+        return {a: check_action_array(actions[a], shape, f"actions[{a!r}]")
+                for a in self.agents}
+
+    def _check_agents(self, actions) -> None:
+        """A dict of one integer entry per agent (what tracing sees: its keys, the dtypes)."""
+        if not isinstance(actions, dict) or set(actions) != set(self.agents):
+            got = sorted(actions) if isinstance(actions, dict) else type(actions).__name__
+            raise ValueError(f"actions must be a dict with one action per agent {self.agents}, "
+                             f"got {got}")
+        for agent in self.agents:
+            try:
+                dtype = jnp.asarray(actions[agent]).dtype
+            except TypeError:  # None, a string
+                dtype = None
+            if dtype is None or not jnp.issubdtype(dtype, jnp.integer):
+                raise ValueError(f"actions[{agent!r}] must be integer meta-actions 0..4, got "
+                                 f"{'no number' if dtype is None else dtype}")
+
     def step_env(self, key, state: MultiAgentState, actions: dict):
-        """One policy step without reset: (obs, state, rewards, dones, infos)."""
+        """One policy step without reset: (obs, state, rewards, dones, infos).
+
+        `actions`: {agent: int meta-action 0..4}, unchecked (`check_actions`, module
+        docstring)."""
         del key  # the step is deterministic
+        self._check_agents(actions)
         stacked = jnp.stack([jnp.asarray(actions[a], jnp.int32) for a in self.agents])
         obs, state, reward, terminated, truncated, info = self.env.transition(state, stacked)
         dones = self._named(terminated | truncated)
@@ -81,7 +124,8 @@ class MergeMARL:
         return self._named(obs), state, self._named(reward), dones, info
 
     def step(self, key, state: MultiAgentState, actions: dict):
-        """`step_env`, then a new episode where ``dones["__all__"]`` (JaxMARL's auto-reset)."""
+        """`step_env`, then a new episode where ``dones["__all__"]`` (JaxMARL's auto-reset).
+        Jittable and vmappable; `actions` are unchecked (`check_actions`)."""
         key, reset_key = jax.random.split(key)
         obs, next_state, rewards, dones, infos = self.step_env(key, state, actions)
         reset_obs, reset_state = self.reset(reset_key)

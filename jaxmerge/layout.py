@@ -33,10 +33,27 @@ from collections.abc import Sequence
 import numpy as np
 
 from jaxmerge import scenario as sc
-from jaxmerge.kinematics import VEHICLE_LENGTH, VEHICLE_WIDTH
+from jaxmerge.kinematics import MAX_SPEED, VEHICLE_LENGTH, VEHICLE_WIDTH
 
 ROAD_END_X = sum(sc.SECTION_ENDS)  # m: x where the highway's last section c-d ends (460 m)
 DEFAULT_OBSERVED_VEHICLES = 5  # highway-env Kinematics' `vehicles_count` default (ego included)
+# The most vehicles a layout may hold. The road would take ~200 (its lanes hold a car every
+# 5 m), but the simulator's loops over vehicles unroll over the static count and its collision
+# pairs grow as the count's square, so the compile time grows faster than the count. One compile
+# of a random-action rollout (64 envs, 16 policy steps, a fresh process, the 2-core CPU of
+# docs/layouts.md under load 1-3.5, 2026-12-25): 16 vehicles (`crowded_ramp`, the largest shipped
+# layout) 11 s, 24 22 s, 32 19-37 s, 48 174 s; 200 would compile for many minutes without a
+# message. 32, twice the largest shipped layout, stays within about 3x its compile time.
+MAX_VEHICLES = 32
+
+
+def _number(name: str, value) -> float:
+    """`value` as a finite float, or a one-line ValueError naming `name`."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(float(value)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return float(value)
 
 
 def lane_id(lane) -> int:
@@ -78,14 +95,10 @@ class Start:
     def __post_init__(self):
         object.__setattr__(self, "lane", lane_id(self.lane))
         for name in ("s", "speed", "s_jitter", "speed_jitter"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-                raise ValueError(f"{name} = {value!r} is not a number")
-            if not math.isfinite(float(value)):
-                raise ValueError(f"{name} = {value!r} is not finite")
-            object.__setattr__(self, name, float(value))
-        if self.s_jitter < 0 or self.speed_jitter < 0:
-            raise ValueError("s_jitter and speed_jitter must be >= 0")
+            object.__setattr__(self, name, _number(name, getattr(self, name)))
+        for name in ("s_jitter", "speed_jitter"):  # half-widths
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0 (a half-width), got {getattr(self, name)}")
 
     @property
     def x_range(self) -> tuple[float, float]:
@@ -111,6 +124,9 @@ class Sender(Start):
 
     def __post_init__(self):
         super().__post_init__()
+        if self.intent is not None and not isinstance(self.intent, str | tuple | list):
+            raise ValueError(f"intent must be None, an intent's name or a tuple of them, got "
+                             f"{self.intent!r}")
         intents = sc.INTENTS if self.intent is None else (
             (self.intent,) if isinstance(self.intent, str) else tuple(self.intent))
         if not intents:
@@ -126,7 +142,7 @@ class Sender(Start):
         if self.trigger is not None:
             if len(intents) != 1 or intents[0] == "IDLE":
                 raise ValueError("trigger: a fixed trigger needs one fixed, non-IDLE intent")
-            object.__setattr__(self, "trigger", float(self.trigger))
+            object.__setattr__(self, "trigger", _number("trigger", self.trigger))
 
     @property
     def intents(self) -> tuple[str, ...]:
@@ -181,9 +197,15 @@ class Layout:
         name: a short name (the key in `LAYOUTS`).
         receivers: (K >= 1) starts of the merging receivers, driven by the agents.
         senders: (M >= 0) the senders, each with its intent and trigger.
-        humans: (H >= 1) the `IDMVehicle`s' starts.
-        receiver_target_speeds, sender_target_speeds: their `MDPVehicle` target speeds (m/s).
-        observed_vehicles: rows of each receiver's Kinematics observation (itself included).
+        humans: (H >= 1) the `IDMVehicle`s' starts; K + M + H <= `MAX_VEHICLES`.
+        receiver_target_speeds, sender_target_speeds: their `MDPVehicle` target speeds (m/s),
+            two or more, increasing, in [0, MAX_SPEED].
+        observed_vehicles: rows of each receiver's Kinematics observation (itself included),
+            1..MAX_VEHICLES + 1 (a row per object: the vehicles and the obstacle; rows beyond
+            the objects are zeros).
+
+    Every field is checked at construction: a bad one is a one-line ValueError naming it, the
+    value and the rule.
     """
 
     name: str
@@ -195,29 +217,47 @@ class Layout:
     observed_vehicles: int = DEFAULT_OBSERVED_VEHICLES
 
     def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.isprintable() or not self.name:
+            raise ValueError(f"name must be a non-empty one-line string, got {self.name!r}")
         for group, kind in (("receivers", Start), ("senders", Sender), ("humans", Start)):
             value = getattr(self, group)
-            if isinstance(value, Start):
-                raise ValueError(f"{group}: give a tuple of starts, not one start")
-            value = tuple(value)
+            if not isinstance(value, tuple | list):
+                raise ValueError(f"{group}: give a tuple of {kind.__name__}s, got "
+                                 f"{type(value).__name__}")
             for i, start in enumerate(value):
-                if not isinstance(start, kind):
+                # A Sender is a Start too: among receivers or humans its intent would be lost.
+                if not isinstance(start, kind) or (kind is Start and isinstance(start, Sender)):
                     raise ValueError(f"{group}[{i}]: expected a {kind.__name__}, got "
                                      f"{type(start).__name__}")
-            object.__setattr__(self, group, value)
+            object.__setattr__(self, group, tuple(value))
         if not self.receivers:
             raise ValueError("receivers: a layout needs at least one receiver, got 0")
         if not self.humans:
             raise ValueError("humans: a layout needs at least one human, got 0")
+        if self.num_vehicles > MAX_VEHICLES:
+            raise ValueError(
+                f"receivers, senders, humans: {self.num_vehicles} vehicles "
+                f"({self.num_receivers} + {self.num_senders} + {self.num_humans}); a layout "
+                f"holds at most {MAX_VEHICLES} (MAX_VEHICLES: the compile time grows faster "
+                "than the count, 48 vehicles took 3 minutes)")
         for name in ("receiver_target_speeds", "sender_target_speeds"):
-            speeds = tuple(float(v) for v in getattr(self, name))
-            if len(speeds) < 2 or any(b <= a for a, b in zip(speeds, speeds[1:], strict=False)):
-                raise ValueError(f"{name}: needs two or more increasing speeds, got {speeds}")
+            value = getattr(self, name)
+            if not isinstance(value, tuple | list):
+                raise ValueError(f"{name} must be a tuple of speeds (m/s), got {value!r}")
+            speeds = tuple(_number(f"{name}[{i}]", v) for i, v in enumerate(value))
+            if (len(speeds) < 2 or any(b <= a for a, b in zip(speeds, speeds[1:], strict=False))
+                    or speeds[0] < 0 or speeds[-1] > MAX_SPEED):
+                raise ValueError(f"{name} must be two or more increasing speeds in "
+                                 f"[0, {MAX_SPEED:g}] m/s, got {speeds}")
             object.__setattr__(self, name, speeds)
-        if isinstance(self.observed_vehicles, bool) or not isinstance(
-                self.observed_vehicles, int) or self.observed_vehicles < 1:
-            raise ValueError(f"observed_vehicles: needs an integer >= 1, got "
-                             f"{self.observed_vehicles!r}")
+        rows = self.observed_vehicles
+        if isinstance(rows, np.integer):
+            rows = int(rows)
+        if isinstance(rows, bool) or not isinstance(rows, int) or not (
+                1 <= rows <= MAX_VEHICLES + 1):
+            raise ValueError(f"observed_vehicles must be an int in 1..{MAX_VEHICLES + 1} (a row "
+                             f"per object at most), got {self.observed_vehicles!r}")
+        object.__setattr__(self, "observed_vehicles", rows)
         self._check_starts()
         self._check_triggers()
 
@@ -238,9 +278,9 @@ class Layout:
                     f"{name}.s: {start.s} +- {start.s_jitter} m is off lane "
                     f"{sc.LANE_INDICES[start.lane]}, which runs over s in [0, {length}] m")
             vlo, vhi = start.speed - start.speed_jitter, start.speed + start.speed_jitter
-            if vlo < 0 or vhi > 40:
+            if vlo < 0 or vhi > MAX_SPEED:
                 raise ValueError(f"{name}.speed: {start.speed} +- {start.speed_jitter} m/s is "
-                                 "outside [0, 40] m/s")
+                                 f"outside [0, {MAX_SPEED:g}] m/s")
         # Two rectangles heading along +x overlap when their centres are closer than a
         # length along x and a width across (the lanes here are straight at their starts,
         # the sine lane aside, where its y at the jittered s range is used).
@@ -440,3 +480,13 @@ CROWDED_RAMP = Layout(
 
 LAYOUTS: dict[str, Layout] = {layout.name: layout for layout in
                               (PAPER, TWO_BY_TWO, ONE_BY_THREE, DENSE, CROWDED_RAMP)}
+
+
+def layout_named(layout: Layout | str) -> Layout:
+    """`layout` itself, or the shipped layout of that name; a one-line ValueError listing
+    `LAYOUTS` otherwise (the adapters' constructors take either)."""
+    if isinstance(layout, Layout):
+        return layout
+    if isinstance(layout, str) and layout in LAYOUTS:
+        return LAYOUTS[layout]
+    raise ValueError(f"layout must be a Layout or one of {', '.join(LAYOUTS)}, got {layout!r}")

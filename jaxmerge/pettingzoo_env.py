@@ -13,7 +13,15 @@ meta-actions. ``infos[agent]["action_mask"]`` (int8, 1 = available) is
 `MultiAgentMerge.avail_actions`; an unavailable action is still applied (highway-env's rule).
 A receiver leaves `agents` at the step it is terminal (crashed or past x = 370 m) or the
 episode ends; its vehicle then drives on with IDLE until the episode ends. Rewards are per
-receiver, not summed. Requires the optional ``pettingzoo`` package (the ``dev`` extra).
+receiver, not summed. A `step` after the episode's end (no agents left) returns empty dicts, as
+PettingZoo's `parallel_api_test` steps on. Requires the optional ``pettingzoo`` package (the
+``dev`` extra).
+
+Inputs are checked on the host (`jaxmerge.inputs`), each refusal a one-line `ValueError`: a
+`step` takes a dict with one integer meta-action 0..4 per live agent (an action for a finished
+or unknown agent, a missing one, bools, floats, NaN, None and strings are refused); a
+`reset` seed is None or an int in 0..2**32 - 1 (it makes a `jax.random.key`); the layout is a
+`Layout` or a name in `LAYOUTS`; `sharing` and `jitter` are bools.
 """
 
 from __future__ import annotations
@@ -25,7 +33,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from jaxmerge import scenario as sc
-from jaxmerge.layout import LAYOUTS, Layout
+from jaxmerge.inputs import check_actions, check_flag, check_seed
+from jaxmerge.layout import Layout, layout_named
 from jaxmerge.multi_agent import MultiAgentMerge
 from jaxmerge.state import EnvParams
 
@@ -43,9 +52,9 @@ class MultiAgentMergeParallelEnv(ParallelEnv):
 
     def __init__(self, layout: Layout | str = "two_by_two", sharing: bool = True,
                  jitter: bool = True):
-        layout = LAYOUTS[layout] if isinstance(layout, str) else layout
-        self.env = MultiAgentMerge(layout)
-        self.params = EnvParams(sharing=jnp.asarray(sharing), jitter=jnp.asarray(jitter))
+        self.env = MultiAgentMerge(layout_named(layout))
+        self.params = EnvParams(sharing=jnp.asarray(check_flag(sharing, "sharing")),
+                                jitter=jnp.asarray(check_flag(jitter, "jitter")))
         self.possible_agents = list(self.env.agents)
         self.agents: list[str] = []
         self.render_mode = None
@@ -71,6 +80,7 @@ class MultiAgentMergeParallelEnv(ParallelEnv):
                 for a in agents}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
         if seed is not None:
             self._key = jax.random.key(seed)
         self._key, key = jax.random.split(self._key)
@@ -82,11 +92,19 @@ class MultiAgentMergeParallelEnv(ParallelEnv):
 
     def step(self, actions: dict):
         live = list(self.agents)
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict of an action per live agent {live}, got "
+                             f"{type(actions).__name__}")
+        missing = [agent for agent in live if agent not in actions]
+        if missing:
+            raise ValueError(f"actions has no action for live agent {missing[0]!r}; give one "
+                             f"for each of {live}")
         chosen = np.full(len(self.possible_agents), self._idle, np.int32)
         for agent, action in actions.items():
             if agent not in live:
-                raise ValueError(f"{agent!r} is not a live agent ({live})")
-            chosen[self.possible_agents.index(agent)] = int(action)
+                raise ValueError(f"actions[{agent!r}]: {agent!r} is not a live agent ({live})")
+            chosen[self.possible_agents.index(agent)] = check_actions(
+                action, field=f"actions[{agent!r}]")
         obs, self._state, reward, terminated, truncated, info = self._transition(
             self._state, jnp.asarray(chosen))
         obs, reward = np.asarray(obs), np.asarray(reward)

@@ -215,7 +215,7 @@ def test_it_learns_the_chain(env, trained):
 
 @pytest.mark.parametrize("changes, message", [
     ({"minibatches": 3}, "must divide"),
-    ({"n_envs": 0}, "positive int"),
+    ({"n_envs": 0}, "n_envs must be >= 1"),
     ({"lam": 1.5}, r"\[0, 1\]"),
     ({"loss": "l1"}, "loss must be"),
     ({"select_every": -1}, ">= 0"),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 import subprocess
 import sys
 
@@ -21,23 +22,26 @@ import pytest
 
 import jaxmerge
 from jaxmerge import scenario as sc
-from train import dqn
+from train import dqn, interrupts
 from train import reproduce as rep
 from train.agents.dqn.config import DQNConfig
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.evaluation import nominal_starts, reference_episodes
-from train.experiment import read_learner_config
+from train.experiment import read_learner_config, run_experiment
 
 N_ENVS = 16  # PQN's preset at 16 envs: rollouts of 16 steps (256 transitions per iteration)
 ITERATIONS = 40
 
 
+CLI_ARGS = ["--n-envs", str(N_ENVS), "--total-steps", str(256 * ITERATIONS), "--seeds", "1",
+            "--sharing", "both", "--eval-starts", "8", "--progress-reports", "4",
+            "--no-compile-cache"]
+
+
 @pytest.fixture(scope="module")
 def cli_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("dqn")
-    code = dqn.main(["--n-envs", str(N_ENVS), "--total-steps", str(256 * ITERATIONS),
-                     "--seeds", "1", "--sharing", "both", "--out", str(out),
-                     "--eval-starts", "8", "--progress-reports", "4", "--no-compile-cache"])
+    code = dqn.main([*CLI_ARGS, "--out", str(out)])
     return code, out
 
 
@@ -108,6 +112,38 @@ def test_checkpoint_loads_back_and_refuses_another_config(cli_run):
     replay = reference_episodes(ck.params, [r["sharing"] for r in ck.runs], cases=2)
     np.testing.assert_array_equal(replay["actions"],
                                   np.array(evaluation["reference"]["actions"])[:, :2])
+
+
+def test_preempted_main_job_resumes_to_the_same_numbers(cli_run, tmp_path):
+    """The main job stopped by SIGTERM halfway (as a cluster preempts it), then rerun with
+    --resume: the checkpoint, metrics.csv and eval.json of the uninterrupted run, bit for bit
+    (the same compiled programs: this process's)."""
+    _, whole = cli_run
+
+    progress = []
+
+    def preempt_at_second_chunk(line: str) -> None:
+        if line.startswith("["):
+            progress.append(line)
+            if len(progress) == 2:
+                raise interrupts.Interrupted(signal.SIGTERM)
+
+    experiment = dqn.experiment_from_args(dqn.build_parser().parse_args(
+        [*CLI_ARGS, "--out", str(tmp_path)]))
+    cut = run_experiment(experiment, log=preempt_at_second_chunk)
+    assert cut.status == "interrupted" and cut.iterations_done == ITERATIONS // 2
+    assert not (tmp_path / "eval.json").exists()  # SIGTERM: no evaluation, a quick exit
+    assert dqn.main([*CLI_ARGS, "--out", str(tmp_path), "--resume"]) == 0
+    pa, pb = (jax.tree.leaves(load_checkpoint(out / "checkpoint.msgpack").params)
+              for out in (whole, tmp_path))
+    assert all(np.array_equal(a, b) for a, b in zip(pa, pb, strict=True))
+    rows = [[{k: v for k, v in row.items() if k != "run_id"}
+             for row in csv.DictReader((out / "metrics.csv").open())] for out in (whole, tmp_path)]
+    assert rows[0] == rows[1]
+    run_specific = ("run_id", "commit", "code_sha256", "timing")
+    evaluations = [{k: v for k, v in json.loads((out / "eval.json").read_text()).items()
+                    if k not in run_specific} for out in (whole, tmp_path)]
+    assert evaluations[0] == evaluations[1]
 
 
 def test_nominal_starts_are_the_scenarios_nominal_starts():

@@ -1,18 +1,23 @@
 """Checkpoints of trained Q-networks: one msgpack file, with the config that made them.
 
-The file holds a format tag, the learner's config (a `PQNConfig`, `DQNConfig` or
-`IntentChoiceConfig` as a dict, with its "algorithm"), the env's observation and action sizes,
-the runs' metadata (seed, sharing, ...) and each run's policy parameters, stacked along a
-leading run axis.
+The file is a sealed envelope (`write_sealed`): a format tag, the sha256 of the payload and
+the payload, so that a flipped byte or a file cut short is a `CheckpointError` naming the
+file, never parameters loaded wrong. The payload holds the learner's config (a `PQNConfig`,
+`DQNConfig` or `IntentChoiceConfig` as a dict, with its "algorithm"), the env's observation
+and action sizes,
+the runs' metadata (seed, sharing, ...), the run folder's stamp (`train.run_folder`: run id,
+commit, code digest) and each run's policy parameters, stacked along a leading run axis.
 `load_checkpoint` rebuilds the parameter tree from the stored config, checks every array's
 shape against it (and, when given, the expected config and env sizes) and raises
-`CheckpointError` naming what does not match (another learner's checkpoint included). Files of
-the first format (`FORMAT_V1`, DQN only) still load.
+`CheckpointError` naming what does not match (another learner's checkpoint included, or
+another run's with `run_id`). Files of the earlier formats (`FORMAT_V2`, unsealed; `FORMAT_V1`,
+DQN only) still load, without the digest's check.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 from pathlib import Path
 from typing import Any
@@ -24,13 +29,60 @@ import numpy as np
 
 from train.agents import AgentConfig, config_from_dict
 from train.networks import init_params, make_q_network
+from train.run_folder import atomic_write
 
-FORMAT = "jaxmerge-q-checkpoint-v2"
+FORMAT = "jaxmerge-q-checkpoint-v3"
+FORMAT_V2 = "jaxmerge-q-checkpoint-v2"  # unsealed payloads, written before the digest: read
 FORMAT_V1 = "jaxmerge-dqn-checkpoint-v1"  # DQN checkpoints written before PQN: still read
+PAYLOAD_KEYS = ("config", "obs_dim", "num_actions", "runs", "params")
 
 
 class CheckpointError(ValueError):
-    """A checkpoint that is not one, or does not fit the config / env it is loaded for."""
+    """A checkpoint that is not one, is corrupt, or does not fit the config / env / run it is
+    loaded for. The message is one line naming the file."""
+
+
+def write_sealed(path: str | os.PathLike, format_tag: str, payload: dict[str, Any]) -> Path:
+    """Write `payload` (msgpack-able: flax's serialization handles numpy arrays) as a sealed
+    envelope {"format", "sha256", "payload": bytes}, atomically."""
+    body = flax.serialization.msgpack_serialize(payload)
+    envelope = {"format": format_tag, "sha256": hashlib.sha256(body).hexdigest(),
+                "payload": body}
+    return atomic_write(Path(path), flax.serialization.msgpack_serialize(envelope))
+
+
+def read_sealed(path: str | os.PathLike, format_tags: tuple[str, ...]) -> tuple[str, dict]:
+    """(format tag, payload) of a sealed file whose tag is one of `format_tags`, its digest
+    checked; files of the unsealed checkpoint formats (v1, v2) come back as they are.
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: not msgpack, another format, a digest that does not match (corrupt).
+    """
+    path = Path(path)
+    try:
+        outer = flax.serialization.msgpack_restore(path.read_bytes())
+    except FileNotFoundError:
+        raise
+    except Exception as error:  # msgpack raises several unrelated types
+        raise CheckpointError(f"{path} is not a msgpack file (corrupt or cut short: "
+                              f"{type(error).__name__})") from None
+    tag = outer.get("format") if isinstance(outer, dict) else None
+    if tag in (FORMAT_V1, FORMAT_V2) and tag in format_tags:
+        return tag, outer
+    if tag not in format_tags:
+        raise CheckpointError(f"{path} is not a {' or '.join(format_tags)} file (format "
+                              f"{tag!r})")
+    body = outer.get("payload")
+    if not isinstance(body, bytes) or hashlib.sha256(body).hexdigest() != outer.get("sha256"):
+        raise CheckpointError(f"{path} is corrupt: its payload does not match its sha256 "
+                              "digest (changed or cut short after it was written)")
+    try:
+        payload = flax.serialization.msgpack_restore(body)
+    except Exception as error:
+        raise CheckpointError(f"{path}: its payload is not msgpack "
+                              f"({type(error).__name__})") from None
+    return tag, payload
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +93,7 @@ class Checkpoint:
         runs: one dict per run (e.g. {"seed": 0, "sharing": True}).
         params: the online parameters, leaves (num_runs, ...).
         extra: any other JSON-ready metadata saved with it.
+        run_id: the run folder's id it was written under (None for files without one).
     """
 
     config: AgentConfig
@@ -49,6 +102,7 @@ class Checkpoint:
     runs: tuple[dict[str, Any], ...]
     params: Any
     extra: dict[str, Any]
+    run_id: str | None = None
 
     def run_params(self, index: int):
         """The parameters of run `index` (leaves without the run axis)."""
@@ -65,8 +119,10 @@ def _template(config: AgentConfig, obs_dim: int, num_actions: int):
 
 
 def save_checkpoint(path: str | os.PathLike, config: AgentConfig, params, runs, obs_dim: int,
-                    num_actions: int, extra: dict[str, Any] | None = None) -> Path:
-    """Write `params` (leaves (num_runs, ...)) of `runs` trained with `config` to `path`."""
+                    num_actions: int, extra: dict[str, Any] | None = None,
+                    stamp: dict[str, Any] | None = None) -> Path:
+    """Write `params` (leaves (num_runs, ...)) of `runs` trained with `config` to `path`
+    (sealed, atomically); `stamp`: the run folder's (`RunFolder.stamp`), if any."""
     params = jax.device_get(params)
     runs = [dict(run) for run in runs]
     leading = {np.shape(x)[0] for x in jax.tree.leaves(params)}
@@ -74,7 +130,7 @@ def save_checkpoint(path: str | os.PathLike, config: AgentConfig, params, runs, 
         raise CheckpointError(f"params have leading sizes {sorted(leading)}, expected one run "
                               f"axis of {len(runs)} (one per run)")
     payload = {
-        "format": FORMAT,
+        **dict(stamp or {}),
         "config": config.to_dict(),
         "obs_dim": int(obs_dim),
         "num_actions": int(num_actions),
@@ -83,11 +139,7 @@ def save_checkpoint(path: str | os.PathLike, config: AgentConfig, params, runs, 
         "params": flax.serialization.to_state_dict(
             jax.tree.map(lambda x: np.asarray(x, np.float32), params)),
     }
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_bytes(flax.serialization.msgpack_serialize(payload))
-    tmp.replace(path)  # a Ctrl-C during the write leaves the previous file whole
-    return path
+    return write_sealed(path, FORMAT, payload)
 
 
 def _flat_shapes(tree) -> dict[str, tuple[int, ...]]:
@@ -96,27 +148,30 @@ def _flat_shapes(tree) -> dict[str, tuple[int, ...]]:
 
 
 def load_checkpoint(path: str | os.PathLike, config: AgentConfig | None = None,
-                    obs_dim: int | None = None, num_actions: int | None = None) -> Checkpoint:
-    """Read a checkpoint, checking it against the stored (and the expected) config and sizes.
+                    obs_dim: int | None = None, num_actions: int | None = None,
+                    run_id: str | None = None) -> Checkpoint:
+    """Read a checkpoint, checking its digest, and it against the stored (and the expected)
+    config, sizes and run.
 
     Args:
         path: the file written by `save_checkpoint`.
         config: if given, the stored config must equal it (the `preset` label aside).
         obs_dim, num_actions: if given, the stored env sizes must equal them.
+        run_id: if given, the checkpoint must carry this run id (its folder's config.json's):
+            a checkpoint of another run beside it is refused.
 
     Raises:
-        CheckpointError: not a checkpoint, another config, other env sizes, or a parameter
-            array whose shape does not fit the config.
+        CheckpointError: not a checkpoint, corrupt, a key missing, another config, other env
+            sizes, another run, or a parameter array whose shape does not fit the config.
     """
     path = Path(path)
-    try:
-        payload = flax.serialization.msgpack_restore(path.read_bytes())
-    except FileNotFoundError:
-        raise
-    except Exception as error:  # msgpack raises several unrelated types
-        raise CheckpointError(f"{path} is not a msgpack checkpoint: {error}") from error
-    if not isinstance(payload, dict) or payload.get("format") not in (FORMAT, FORMAT_V1):
-        raise CheckpointError(f"{path} is not a {FORMAT} file")
+    _, payload = read_sealed(path, (FORMAT, FORMAT_V2, FORMAT_V1))
+    missing = [key for key in PAYLOAD_KEYS if key not in payload]
+    if missing:
+        raise CheckpointError(f"{path} lacks {', '.join(missing)}: not a whole checkpoint")
+    if run_id is not None and payload.get("run_id") != run_id:
+        raise CheckpointError(f"{path} belongs to run {payload.get('run_id') or '(none)'}, "
+                              f"not to run {run_id} of its folder's config.json")
     try:
         stored = config_from_dict(payload["config"])
     except (TypeError, ValueError) as error:
@@ -152,4 +207,5 @@ def load_checkpoint(path: str | os.PathLike, config: AgentConfig | None = None,
     params = flax.serialization.from_state_dict(template, payload["params"])
     params = jax.tree.map(jnp.asarray, params)
     return Checkpoint(config=stored, obs_dim=sizes["obs_dim"], num_actions=sizes["num_actions"],
-                      runs=runs, params=params, extra=dict(payload.get("extra", {})))
+                      runs=runs, params=params, extra=dict(payload.get("extra", {})),
+                      run_id=payload.get("run_id"))

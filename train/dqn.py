@@ -26,15 +26,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 import time
 from pathlib import Path
 
 from jaxmerge.layout import LAYOUTS
-from train import agents, compile_cache
+from train import agents, compile_cache, interrupts
 from train.agents.dqn import config as dqn_presets
 from train.agents.mapqn import config as mapqn_presets
 from train.agents.pqn import config as pqn_presets
+from train.checkpoint import CheckpointError
 from train.evaluation import EvalConfig
 from train.experiment import (
     ExperimentConfig,
@@ -43,6 +45,7 @@ from train.experiment import (
     run_experiment,
     write_json,
 )
+from train.run_folder import RunFolderError, check_same_run, read_json
 
 __all__ = ["build_parser", "main", "parse_seeds", "check_writable", "run_layout",
            "add_multi_agent_argument", "reference_settings", "learner_value"]
@@ -74,34 +77,63 @@ def learner_value(value, multi: bool):
     return value
 
 
+# `jax.random.key` keeps a seed's low 32 bits (without jax_enable_x64, as here): 2**32 gives
+# seed 0's key, and from 2**63 it overflows. Seeds are therefore ints in 0..2**32 - 1.
+SEED_LIMIT = 2**32
+# Every seed is trained (in both scenarios) side by side in one program: more than this many in
+# one command is a typo, not a job (and would build the list for minutes).
+MAX_SEEDS = 10_000
+
+
 def parse_seeds(text: str) -> tuple[int, ...]:
-    """"5" -> seeds 0..4; "0,3,7" -> those seeds; "10-14" -> 10..14."""
+    """"5" -> seeds 0..4; "0,3,7" -> those seeds; "10-14" -> 10..14. Each seed is an int in
+    0..2**32 - 1 (`SEED_LIMIT`), at most `MAX_SEEDS` of them, distinct."""
     text = text.strip()
     try:
         if "," in text:
-            seeds = tuple(int(s) for s in text.split(",") if s.strip())
+            seeds = [int(s) for s in text.split(",") if s.strip()]
         elif "-" in text[1:]:
-            lo, hi = text.split("-", 1)
-            seeds = tuple(range(int(lo), int(hi) + 1))
+            lo, hi = (int(part) for part in text.split("-", 1))
+            seeds = range(lo, hi + 1)
         else:
-            count = int(text)
-            if count < 1:
+            seeds = range(int(text))
+            if not seeds:
                 raise ValueError
-            seeds = tuple(range(count))
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"--seeds takes a count (5), a list (0,3,7) or a range (10-14), got {text!r}"
         ) from None
-    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+    # argparse starts the messages with "argument --seeds: ".
+    count = seeds.stop - seeds.start if isinstance(seeds, range) else len(seeds)
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"no seeds in {text!r} (a range is low-high, "
+                                         "low <= high)")
+    if count > MAX_SEEDS:
+        raise argparse.ArgumentTypeError(f"{text!r} is {count} seeds; one command trains at "
+                                         f"most {MAX_SEEDS}")
+    bad = [seed for seed in seeds if not 0 <= seed < SEED_LIMIT]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"seed {bad[0]} is out of range: seeds are ints in 0..{SEED_LIMIT - 1} "
+            "(jax.random.key keeps 32 bits of a seed)")
+    if len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"--seeds must be distinct non-negative ints: {text!r}")
-    return seeds
+    return tuple(seeds)
+
+
+def _int_at_least(text: str, low: int) -> int:
+    """An option's int >= `low`, or an `ArgumentTypeError` (argparse names the option)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"needs an int >= {low}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"needs an int >= {low}, got {value}")
+    return value
 
 
 def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+    return _int_at_least(text, 1)
 
 
 def check_writable(out: Path) -> None:
@@ -118,20 +150,27 @@ def check_writable(out: Path) -> None:
 def _count_or_all(text: str) -> int | None:
     if text.strip().lower() == "all":
         return None
-    return _positive(text)
+    try:
+        return _positive(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"needs 'all' or an int >= 1, got {text!r}") from None
 
 
 def parse_setting(text: str) -> tuple[str, object]:
-    """"name=value" with a JSON value ("epochs=1", "loss=\\"huber\\"", "hidden_sizes=[64,64]")
-    or a bare string ("trace=watkins")."""
+    """"FIELD=VALUE" with a JSON value ("epochs=1", "loss=\\"huber\\"", "hidden_sizes=[64,64]")
+    or a bare string ("trace=watkins"); FIELD may name a nested config's field
+    ("receiver.gamma"). The value's type and range are the config's to check
+    (`LearnerConfig.with_settings`, in `config_from_args`)."""
     name, _, value = text.partition("=")
-    if not name or not value:
-        raise argparse.ArgumentTypeError(f"--set takes name=value, got {text!r}")
+    name = name.strip()
+    if not value or not name or not all(part.isidentifier() for part in name.split(".")):
+        raise argparse.ArgumentTypeError(f"--set takes FIELD=VALUE (a JSON value or a bare "
+                                         f"word), got {text!r}")
     try:
         parsed = json.loads(value)
     except json.JSONDecodeError:
         parsed = value
-    return name.strip(), tuple(parsed) if isinstance(parsed, list) else parsed
+    return name, tuple(parsed) if isinstance(parsed, list) else parsed
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
@@ -172,6 +211,25 @@ def add_common_arguments(parser: argparse.ArgumentParser, seeds_default: str,
                         help="with --layout: also replay in highway-env the first N jittered "
                              "starts of each case (at most --eval-starts)")
     add_compile_cache_arguments(parser)
+    add_run_folder_arguments(parser)
+
+
+def add_run_folder_arguments(parser: argparse.ArgumentParser) -> None:
+    """--resume and --overwrite: what to do with an output folder that holds a run
+    (`train.run_folder`; read by `existing_mode`)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--resume", action="store_true",
+                       help="continue the interrupted run in --out from its last snapshot "
+                            "(same command, same code): the numbers of an uninterrupted run; "
+                            "a run already complete there is read back")
+    group.add_argument("--overwrite", action="store_true",
+                       help="replace the run files in --out (without it a folder holding "
+                            "another run is refused)")
+
+
+def existing_mode(args: argparse.Namespace) -> str:
+    """`run_experiment`'s `existing` from --resume / --overwrite ("refuse" without either)."""
+    return "resume" if args.resume else "overwrite" if args.overwrite else "refuse"
 
 
 def add_multi_agent_argument(parser: argparse.ArgumentParser) -> None:
@@ -222,10 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _non_negative(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+    return _int_at_least(text, 0)
 
 
 def multi_agent(args: argparse.Namespace) -> bool:
@@ -264,12 +319,11 @@ def config_from_args(args: argparse.Namespace) -> agents.AgentConfig:
         config = mapqn_presets.mapqn(n_envs, args.layout, args.mixer)
     else:
         config = agents.preset(args.preset, args.n_envs)
+    for name, value in args.settings:
+        if name == "layout" and hasattr(config, "layout"):  # the env is --layout's
+            raise ValueError(f"--set layout={value}: give the layout as --layout {value}")
     if args.settings:
-        fields = {field.name for field in dataclasses.fields(config)}
-        unknown = sorted({name for name, _ in args.settings} - fields)
-        if unknown:
-            raise ValueError(f"--set: {config.algorithm} has no field {unknown[0]!r}")
-        config = config.replace(**dict(args.settings))
+        config = config.with_settings(args.settings)
     if args.total_steps is not None:
         config = agents.with_total_steps(config, args.total_steps)
     return config
@@ -299,9 +353,12 @@ def experiment_from_args(args: argparse.Namespace) -> ExperimentConfig:
                             progress_reports=args.progress_reports)
 
 
+@interrupts.stops_cleanly
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.resume and args.out is None:
+            raise ValueError("--resume continues the run in a folder: give it as --out DIR")
         experiment = experiment_from_args(args)
         check_writable(experiment.out)
     except (ValueError, OSError) as error:
@@ -309,25 +366,45 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     log = lambda line: print(line, flush=True)  # noqa: E731
     setup_compile_cache(args, log=log)
-    if not multi_agent(args):
-        result = run_experiment(experiment, log=log)
-        return 0 if result.status == "complete" else 130
-    result, _ = run_layout(experiment, args.layout, None if args.no_eval else args.eval_starts,
-                           log, **reference_settings(args))
-    return 0 if result.status == "complete" else 130
+    try:
+        if not multi_agent(args):
+            result = run_experiment(experiment, log=log, existing=existing_mode(args))
+        else:
+            result, _ = run_layout(experiment, args.layout,
+                                   None if args.no_eval else args.eval_starts, log,
+                                   existing=existing_mode(args), **reference_settings(args))
+    except (RunFolderError, CheckpointError) as error:  # the folder, or a file in it
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return exit_status(result)
+
+
+def exit_status(result: ExperimentResult) -> int:
+    """0 for a complete run; 128 + the signal's number for an interrupted one (130: Ctrl-C,
+    143: SIGTERM), as a shell reports a process a signal ended."""
+    if result.status == "complete":
+        return 0
+    return interrupts.exit_code(result.signum or signal.SIGINT)
 
 
 def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None, log=print,
-               **reference):
-    """Train a layout's runs (`run_experiment` on `MultiAgentMerge`) and, unless `num_starts`
-    is None, evaluate them (`evaluate_trained`; `reference`: its highway-env replay's
-    settings, `reference_settings`). Returns (the `ExperimentResult`, the evaluation dict or
-    None: nothing trained, or the evaluation interrupted by Ctrl-C)."""
+               existing: str = "refuse", **reference):
+    """Train a layout's runs (`run_experiment` on `MultiAgentMerge`, `existing` its folder
+    rule) and, unless `num_starts` is None, evaluate them (`evaluate_trained`; `reference`:
+    its highway-env replay's settings, `reference_settings`). Returns (the
+    `ExperimentResult`, the evaluation dict or None: nothing trained, or the evaluation
+    interrupted by Ctrl-C)."""
     from jaxmerge.multi_agent import MultiAgentMerge
 
-    result = run_experiment(experiment, env=MultiAgentMerge(LAYOUTS[layout]), log=log)
+    result = run_experiment(experiment, env=MultiAgentMerge(LAYOUTS[layout]), log=log,
+                            existing=existing)
     if result.params is None or num_starts is None:
         return result, None
+    if existing == "resume" and result.status == "complete" and (
+            experiment.out / "eval.json").exists():
+        evaluation = check_same_run(experiment.out, ("config.json", "eval.json"))["eval.json"]
+        log(f"{experiment.out / 'eval.json'} is there already: not evaluated again")
+        return result, evaluation
     return evaluate_trained(experiment, layout, result, num_starts, log, **reference)
 
 
@@ -336,11 +413,13 @@ def trained_runs(training: Path):
     folder (its checkpoint.msgpack and run.json), for `evaluate_trained`."""
     from train.checkpoint import load_checkpoint
 
-    checkpoint = load_checkpoint(training / "checkpoint.msgpack")
+    files = check_same_run(training, ("config.json", "run.json"))
+    checkpoint = load_checkpoint(training / "checkpoint.msgpack",
+                                 run_id=files["config.json"].get("run_id"))
     if checkpoint.config.algorithm != "mapqn":
         raise ValueError(f"{training} holds {checkpoint.config.algorithm.upper()} policies, "
                          "not a layout's multi-agent ones")
-    run = json.loads((training / "run.json").read_text())
+    run = files["run.json"]
     return checkpoint, ExperimentResult(
         status=run["status"], out=training, runs=[dict(r) for r in checkpoint.runs],
         iterations_done=run["iterations_done"], timing=dict(run["timing"]), evaluation=None,
@@ -381,6 +460,7 @@ def evaluate_multi_agent(experiment: ExperimentConfig, env, result, num_starts: 
     evaluation = evaluate_runs(trainer, result.params, env_params, result.runs, num_starts,
                                progress=log, **reference)
     evaluation["status"] = result.status
+    evaluation["run_id"] = read_json(experiment.out / "config.json").get("run_id")
     write_json(experiment.out / "eval.json", evaluation)
     log(format_summary(evaluation))
     return evaluation

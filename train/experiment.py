@@ -21,9 +21,11 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import io
 import json
 import math
 import platform
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -36,12 +38,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge.state import intents_mask
+from train import interrupts
 from train.agents import AgentConfig, config_from_dict, hyper_of, make_trainer
 from train.batched import BatchedTrainer, stack_trees
-from train.checkpoint import save_checkpoint
+from train.checkpoint import load_checkpoint, save_checkpoint
 from train.evaluation import CASE_LABELS, EvalConfig, Evaluator, evaluate
 from train.plots import learning_curves
+from train.run_folder import (
+    RunFolder,
+    RunFolderError,
+    _json_default,
+    atomic_write,
+    check_same_run,
+    claimed,
+    read_json,
+    write_json,
+)
 from train.sharding import describe, make_mesh
+from train.snapshot import SNAPSHOT_NAME, load_snapshot, save_snapshot
 
 # config.json's key for the learner's config. Files written before there were several learners
 # name it "dqn"; `learner_config` reads both.
@@ -77,6 +91,9 @@ class ExperimentConfig:
         later_s_per_s: the time a caller will spend after this experiment, per second of this
             one's training (e.g. its later phases' share of the work); the progress lines add
             it to their estimate of the time left.
+        snapshot_every_s: the resumable state (`train.snapshot`) is written after a chunk
+            when this many seconds passed since the last one (and always on an interrupt
+            and at the end of training): what a SIGKILL can lose at most.
     """
 
     learner: AgentConfig
@@ -89,6 +106,7 @@ class ExperimentConfig:
     parallel_compile: bool = True
     variants: tuple[dict[str, Any], ...] = ({},)
     later_s_per_s: float = 0.0
+    snapshot_every_s: float = 60.0
 
     def __post_init__(self):
         object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
@@ -145,6 +163,7 @@ class ExperimentResult:
     evaluation: dict[str, Any] | None
     params: Any  # leaves (R, ...), None if nothing was trained
     metrics: dict[str, np.ndarray] | None = None  # per iteration {name: (R, T, ...)}
+    signum: int | None = None  # the signal that interrupted it (SIGINT: Ctrl-C), if any
 
 
 def chunk_length(num_iterations: int, reports: int) -> int:
@@ -210,39 +229,24 @@ def _last_score(scores: np.ndarray | None, run: int, sl: slice) -> float:
     return float(taken[-1]) if taken.size else math.nan
 
 
-def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]]) -> Path:
-    """`CSV_COLUMNS`, with the runs' variant keys after run/seed/sharing and a learner's
-    `episode_metrics` columns at the end."""
+def write_metrics_csv(path: Path, runs: Sequence[dict], rows: list[list[dict]],
+                      run_id: str | None = None) -> Path:
+    """`CSV_COLUMNS`, with the runs' variant keys after run/seed/sharing, a learner's
+    `episode_metrics` columns, and (given) the run folder's `run_id` at the end; atomic."""
     # The union over the runs (a variant may carry a key the others lack: left blank there).
     variant_keys = list(dict.fromkeys(k for run in runs for k in run if k not in CSV_COLUMNS))
     extra = [k for k in rows[0][0] if k not in CSV_COLUMNS] if rows and rows[0] else []
-    fieldnames = (*CSV_COLUMNS[:3], *variant_keys, *CSV_COLUMNS[3:], *extra)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fieldnames)
-        writer.writeheader()
-        for run, run_rows in zip(runs, rows, strict=True):
-            for row in run_rows:
-                writer.writerow({"run": run["run"], "seed": run["seed"],
-                                 "sharing": int(run["sharing"]),
-                                 **{k: run.get(k, "") for k in variant_keys}, **row})
-    return path
-
-
-def write_json(path: Path, data: Any) -> Path:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
-    tmp.replace(path)
-    return path
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON-serialisable: {type(value)}")
+    stamp = {} if run_id is None else {"run_id": run_id}
+    fieldnames = (*CSV_COLUMNS[:3], *variant_keys, *CSV_COLUMNS[3:], *extra, *stamp)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=fieldnames)
+    writer.writeheader()
+    for run, run_rows in zip(runs, rows, strict=True):
+        for row in run_rows:
+            writer.writerow({"run": run["run"], "seed": run["seed"],
+                             "sharing": int(run["sharing"]),
+                             **{k: run.get(k, "") for k in variant_keys}, **row, **stamp})
+    return atomic_write(path, text.getvalue())
 
 
 def _recent(metrics: dict[str, np.ndarray], mask: np.ndarray) -> tuple[float, float]:
@@ -312,13 +316,79 @@ def env_source_hash(env) -> str | None:
     return digest.hexdigest()
 
 
-def run_experiment(exp: ExperimentConfig, env=None,
-                   log: Callable[[str], None] = print) -> ExperimentResult:
-    """Train, evaluate and write every file of one experiment (see the module docstring)."""
+def run_experiment(exp: ExperimentConfig, env=None, log: Callable[[str], None] = print,
+                   existing: str = "refuse") -> ExperimentResult:
+    """Train, evaluate and write every file of one experiment (see the module docstring).
+
+    Args:
+        existing: what to do with a folder that already holds a run (`train.run_folder`):
+            "refuse" (a one-line `RunFolderError`), "overwrite" (delete its files first) or
+            "resume" (go on from its last snapshot, `--resume`; an experiment already
+            complete there is read back, not run again).
+
+    Raises:
+        RunFolderError: the folder is another run's, is locked, or (resume) was written by
+            another config, set of runs or code.
+    """
+    with claimed(exp.out, existing) as folder, interrupts.terminate_as_interrupt():
+        return _run(exp, env, log, folder, resume=existing == "resume")
+
+
+def experiment_settings(exp: ExperimentConfig) -> dict[str, Any]:
+    """The settings besides the learner's config that a resumed run must share with the
+    interrupted one (they fix the runs and the chunks of the scan)."""
+    return {"seeds": list(exp.seeds), "sharing": list(exp.sharing),
+            "variants": [dict(v) for v in exp.variants],
+            "progress_reports": exp.progress_reports, "curve_points": exp.curve_points}
+
+
+def check_resumable(out: Path, written: dict[str, Any], wanted: dict[str, Any]) -> None:
+    """A one-line `RunFolderError` where `--resume` would continue a run with other settings
+    or code than it was started with (`written`: its config.json; `wanted`: this one's)."""
+    for key, label in (("code_sha256", "code (jaxmerge/ and train/ sources)"),
+                       (LEARNER_KEY, "learner config"), ("runs", "set of runs"),
+                       ("evaluation", "evaluation settings"),
+                       ("experiment", "experiment settings")):
+        mine = json.loads(json.dumps(wanted.get(key), default=_json_default))
+        if written.get(key) != mine:
+            if key == LEARNER_KEY and isinstance(written.get(key), dict):
+                diff = sorted(k for k in set(written[key]) | set(mine)
+                              if written[key].get(k) != mine.get(k))
+                label += f" ({', '.join(diff)})"
+            raise RunFolderError(f"--resume: {out} was started with another {label}; rerun "
+                                 "the command that started it, or start afresh with "
+                                 "--overwrite")
+
+
+def _completed(exp: ExperimentConfig, folder: RunFolder, runs, trainer, env, log,
+               snapshot_template) -> ExperimentResult | None:
+    """A resumed experiment that already finished (run.json "complete"): its result read back
+    from its files (params from the checkpoint, metrics from the snapshot); else None."""
+    out = folder.path
+    if not (out / "run.json").exists():
+        return None
+    names = ("config.json", "run.json") + (("eval.json",) if exp.evaluation else ())
+    if any(not (out / name).exists() for name in names):
+        return None
+    files = check_same_run(out, names)
+    run = files["run.json"]
+    if run.get("status") != "complete":
+        return None
+    checkpoint = load_checkpoint(out / "checkpoint.msgpack", exp.learner, trainer.input_dim,
+                                 env.num_actions, run_id=folder.run_id)
+    _, metrics, _, _ = load_snapshot(out / SNAPSHOT_NAME, snapshot_template, folder.run_id)
+    log(f"{out} is complete already: read back, not run again")
+    return ExperimentResult(status="complete", out=out, runs=runs,
+                            iterations_done=run["iterations_done"], timing=dict(run["timing"]),
+                            evaluation=files.get("eval.json"), params=checkpoint.params,
+                            metrics=metrics)
+
+
+def _run(exp: ExperimentConfig, env, log: Callable[[str], None], folder: RunFolder,
+         resume: bool) -> ExperimentResult:
     wall_start = time.perf_counter()
     c = exp.learner
     out = exp.out
-    out.mkdir(parents=True, exist_ok=True)
     runs = exp.runs
     num_runs = len(runs)
     if env is None:
@@ -331,18 +401,25 @@ def run_experiment(exp: ExperimentConfig, env=None,
     hyper = hyper_of(c)
     metric_names = trainer.metric_names
     steps_per_iteration = c.n_envs * c.env_steps_per_iteration  # transitions of one run
+    stamp = folder.stamp()
 
-    write_json(out / "config.json", {
+    config_json = {
+        **stamp,
         LEARNER_KEY: c.to_dict(),
         "algorithm": c.algorithm,
         "runs": runs,
         "evaluation": None if exp.evaluation is None else dataclasses.asdict(exp.evaluation),
+        "experiment": experiment_settings(exp),
         "derived": c.derived(),
         "devices": describe(mesh),
         "versions": {"python": platform.python_version(), "jax": jax.__version__},
         "env_source_sha256": env_source_hash(env),
         "command": sys.argv,
-    })
+    }
+    if resume:
+        check_resumable(out, read_json(out / "config.json"), config_json)
+    else:
+        write_json(out / "config.json", config_json)
     log(f"{num_runs} runs ({len(exp.seeds)} seeds x "
         f"{'/'.join('sharing' if s else 'no sharing' for s in exp.sharing)}), "
         f"{c.algorithm.upper()} ({c.preset} preset): {c.n_envs} envs per run, "
@@ -363,10 +440,21 @@ def run_experiment(exp: ExperimentConfig, env=None,
     collected: dict[str, list[np.ndarray]] = {name: [] for name in metric_names}
     done_iterations = 0
     status = "complete"
+    signum = None  # the signal that stopped the training, if one did
     state = None
 
     train_start = None
     pending = None  # (t0, size, metrics not yet fetched) of the chunk in flight
+    snapshot_at = [None, -math.inf]  # (iteration, time) of the last snapshot written
+    resumed_from = 0
+
+    def snapshot(state) -> None:
+        save_snapshot(out / SNAPSHOT_NAME, state,
+                      {k: np.concatenate(v, axis=1) for k, v in collected.items()},
+                      done_iterations, stamp,
+                      {"train_s": timing.get("train_s_before", 0.0)
+                       + time.perf_counter() - train_start})
+        snapshot_at[:] = [done_iterations, time.perf_counter()]
 
     def record(t0: int, size: int, metrics) -> None:
         nonlocal done_iterations, pending
@@ -390,8 +478,9 @@ def run_experiment(exp: ExperimentConfig, env=None,
         line += f" | eps {float(metrics['epsilon'][0, -1]):.3f}"
         if done_iterations < total or exp.later_s_per_s:
             spent = time.perf_counter() - train_start
-            left = spent / done_iterations * (total - done_iterations)
-            later = exp.later_s_per_s * spent / done_iterations * total
+            per_iteration = spent / (done_iterations - resumed_from)
+            left = per_iteration * (total - done_iterations)
+            later = exp.later_s_per_s * per_iteration * total
             line += f" | training left ~{left:.0f} s" + (
                 f" (+ ~{later:.0f} s after this)" if later else "")
         log(line)
@@ -404,10 +493,26 @@ def run_experiment(exp: ExperimentConfig, env=None,
                                              exp.parallel_compile)
     compiled = programs.chunks
     try:
+        state = jax.block_until_ready(batched.init(keys, env_params))
+        if resume:
+            done = _completed(exp, folder, runs, trainer, env, log, state)
+            if done is not None:
+                return done
+            if (out / SNAPSHOT_NAME).exists():
+                state, saved, done_iterations, extra = load_snapshot(
+                    out / SNAPSHOT_NAME, state, folder.run_id)
+                collected = {name: [saved[name]] for name in metric_names} if (
+                    done_iterations) else collected
+                resumed_from = done_iterations
+                timing["train_s_before"] = float(extra.get("train_s", 0.0))
+                snapshot_at[0] = done_iterations
+                log(f"resuming {out} (run {folder.run_id}) at iteration "
+                    f"{done_iterations}/{total}")
+            else:
+                log(f"resuming {out}: no {SNAPSHOT_NAME} (nothing finished), from iteration 0")
         log(f"compiling the training loop (init and one chunk of {length} iterations)"
             f"{' and the evaluation' if evaluator is not None else ''} ...")
         start = time.perf_counter()
-        state = jax.block_until_ready(batched.init(keys, env_params))
         if length not in compiled:
             compiled[length] = batched.compile_run(state, length, env_params)
         timing["compile_s"] = time.perf_counter() - start
@@ -415,6 +520,8 @@ def run_experiment(exp: ExperimentConfig, env=None,
         log(memory_line(state, compiled[length].peak_bytes))
         train_start = time.perf_counter()
         for t0, size in chunks:
+            if t0 < done_iterations:
+                continue  # done before the resume
             if size not in compiled:
                 start = time.perf_counter()
                 compiled[size] = batched.compile_run(state, size, env_params)
@@ -423,9 +530,15 @@ def run_experiment(exp: ExperimentConfig, env=None,
             state, metrics = compiled[size](state, t0, env_params, hyper)
             pending = (t0, size, metrics)
             record(*pending)
-    except KeyboardInterrupt:
+            if time.perf_counter() - snapshot_at[1] >= exp.snapshot_every_s:
+                with interrupts.held() as late:
+                    snapshot(state)
+                if late.signum is not None:
+                    raise interrupts.Interrupted(late.signum)
+    except KeyboardInterrupt as error:
+        signum = interrupts.signum_of(error)
         status = "interrupted" if (done_iterations or pending) else "interrupted before training"
-        log(f"\ninterrupted after {done_iterations}/{total} iterations")
+        log(f"\n{signal_name(signum)}: interrupted after {done_iterations}/{total} iterations")
         if pending is not None:
             log("finishing the chunk in flight (Ctrl-C again to drop it) ...")
             try:
@@ -438,33 +551,58 @@ def run_experiment(exp: ExperimentConfig, env=None,
 
     finished = done_iterations > 0 and state is not None and not any(
         getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(state.result_params))
-    if done_iterations:
-        timing["env_steps_per_s"] = (num_runs * steps_per_iteration * done_iterations
-                                     / timing["train_s"])
-        timing["updates_per_s"] = num_runs * float(collected["updates"][-1][0, -1]) / timing[
-            "train_s"]
+    if done_iterations > resumed_from:
+        timing["env_steps_per_s"] = (num_runs * steps_per_iteration
+                                     * (done_iterations - resumed_from) / timing["train_s"])
     metrics_all = ({name: np.concatenate(v, axis=1) for name, v in collected.items()}
                    if done_iterations else None)
+    if done_iterations > resumed_from:
+        updates = metrics_all["updates"][0]
+        timing["updates_per_s"] = num_runs * float(
+            updates[done_iterations - 1] - (updates[resumed_from - 1] if resumed_from else 0)
+        ) / timing["train_s"]
     params = None
     evaluation = None
-    if metrics_all is not None:
-        rows = bin_metrics(metrics_all, steps_per_iteration, exp.curve_points, episode_metrics)
-        write_metrics_csv(out / "metrics.csv", runs, rows)
-        learning_curves(out / "learning_curves.png", [
-            {"label": f"seed {run['seed']}", "sharing": run["sharing"],
-             **({"group": run["group"]} if "group" in run else {}),
-             **{k: np.array([row[k] for row in run_rows]) for k in
-                ("env_steps", "mean_return", "crash_rate", "loss")}}
-            for run, run_rows in zip(runs, rows, strict=True)],
-            title=f"{c.algorithm.upper()} ({c.preset} preset), {num_runs} runs")
-    if finished:
-        params = jax.device_get(state.result_params)
-        save_checkpoint(out / "checkpoint.msgpack", c, params, runs, trainer.input_dim,
-                        env.num_actions, extra={"iterations_done": done_iterations,
-                                                "status": status})
-        log(f"wrote {out / 'checkpoint.msgpack'}, metrics.csv, learning_curves.png")
-        if exp.evaluation is not None:
-            try:
+    rows = None
+    run_json = {**stamp, "iterations_done": done_iterations, "iterations_total": total,
+                "devices": describe(mesh), "resumed_from": resumed_from if resume else None}
+    # What makes the run resumable is written with signals held: a second Ctrl-C (or the
+    # cluster's SIGTERM) during these writes cannot cut them short.
+    with interrupts.held() as late:
+        if metrics_all is not None:
+            rows = bin_metrics(metrics_all, steps_per_iteration, exp.curve_points,
+                               episode_metrics)
+            write_metrics_csv(out / "metrics.csv", runs, rows, run_id=folder.run_id)
+        if finished:
+            params = jax.device_get(state.result_params)
+            save_checkpoint(out / "checkpoint.msgpack", c, params, runs, trainer.input_dim,
+                            env.num_actions, extra={"iterations_done": done_iterations,
+                                                    "status": status}, stamp=stamp)
+            if snapshot_at[0] != done_iterations:
+                snapshot(state)
+        pending_eval = exp.evaluation is not None and finished and signum != signal.SIGTERM
+        write_json(out / "run.json", {
+            "status": ("evaluating" if pending_eval and status == "complete" else status),
+            **run_json, "timing": {**timing, "wall_s": time.perf_counter() - wall_start}})
+        if finished:
+            log(f"wrote {out / 'checkpoint.msgpack'}, metrics.csv, {SNAPSHOT_NAME}, run.json")
+    if late.signum is not None:
+        signum = signum or late.signum
+        status = status if status != "complete" else "complete, evaluation interrupted"
+        log(f"{signal_name(late.signum)} while saving: saved; skipping the curves and the "
+            "evaluation")
+    else:
+        try:
+            if rows is not None:
+                curves_title = f"{c.algorithm.upper()} ({c.preset} preset), {num_runs} runs"
+                learning_curves(out / "learning_curves.png", [
+                    {"label": f"seed {run['seed']}", "sharing": run["sharing"],
+                     **({"group": run["group"]} if "group" in run else {}),
+                     **{k: np.array([row[k] for row in run_rows]) for k in
+                        ("env_steps", "mean_return", "crash_rate", "loss")}}
+                    for run, run_rows in zip(runs, rows, strict=True)],
+                    title=curves_title, metadata={"run_id": folder.run_id})
+            if pending_eval:
                 start = time.perf_counter()
                 eval_compile.result()
                 timing["eval_compile_wait_s"] = time.perf_counter() - start
@@ -472,19 +610,26 @@ def run_experiment(exp: ExperimentConfig, env=None,
                                       exp.evaluation, progress=log, evaluator=evaluator)
                 timing["eval_s"] = time.perf_counter() - start
                 evaluation["status"] = status
+                evaluation.update(stamp)
                 write_json(out / "eval.json", evaluation)
                 log(format_summary(evaluation))
-            except KeyboardInterrupt:
-                log("evaluation interrupted; the checkpoint and metrics are kept")
-                status = status + ", evaluation interrupted"
+        except KeyboardInterrupt as error:
+            signum = signum or interrupts.signum_of(error)
+            log("evaluation interrupted; the checkpoint and metrics are kept")
+            status = status + ", evaluation interrupted"
     timing["wall_s"] = time.perf_counter() - wall_start
-    write_json(out / "run.json", {"status": status, "iterations_done": done_iterations,
-                                   "iterations_total": total, "timing": timing,
-                                   "devices": describe(mesh)})
+    timing.pop("train_s_before", None)
+    with interrupts.held():
+        write_json(out / "run.json", {"status": status, **run_json, "timing": timing})
     log(f"done ({status}) in {timing['wall_s']:.1f} s; files in {out}/")
     return ExperimentResult(status=status, out=out, runs=runs, iterations_done=done_iterations,
                             timing=timing, evaluation=evaluation, params=params,
-                            metrics=metrics_all)
+                            metrics=metrics_all, signum=signum)
+
+
+def signal_name(signum: int) -> str:
+    """"SIGTERM", "Ctrl-C" (SIGINT)."""
+    return "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
 
 
 def progress_groups(runs: Sequence[dict],
@@ -536,4 +681,4 @@ def format_summary(evaluation: dict[str, Any]) -> str:
 
 
 __all__ = ["CASE_LABELS", "ExperimentConfig", "ExperimentResult", "run_experiment",
-           "format_summary", "bin_metrics", "chunk_length"]
+           "format_summary", "bin_metrics", "chunk_length", "write_json"]

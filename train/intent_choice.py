@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import platform
+import signal
 import sys
 import time
 from pathlib import Path
@@ -45,17 +45,22 @@ from train.agents.intent_choice import report, summary
 from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.intent_choice.env import IntentChoice
 from train.agents.intent_choice.train import Trainer
+from train.checkpoint import CheckpointError
 from train.dqn import (
     SHARING_CHOICES,
     _non_negative,
     _positive,
     add_compile_cache_arguments,
+    add_run_folder_arguments,
     check_writable,
+    existing_mode,
     parse_seeds,
     setup_compile_cache,
 )
 from train.evaluation import CASE_LABELS
 from train.experiment import ExperimentConfig, env_source_hash, run_experiment, write_json
+from train.interrupts import exit_code, stops_cleanly
+from train.run_folder import RunFolderError, claimed, read_json
 
 __all__ = ["build_parser", "main", "parse_cases", "parse_omegas"]
 
@@ -150,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--progress-reports", type=_positive, default=10,
                         help="about how many progress lines per phase")
     add_compile_cache_arguments(parser)
+    add_run_folder_arguments(parser)
     parser.add_argument("--report", type=Path, default=None, metavar="DIR",
                         help="train nothing: rebuild DIR's tables and figures from its eval.json "
                              "and checkpoints (e.g. after a change to the summaries)")
@@ -161,9 +167,11 @@ def rebuild_report(out: Path, log=print) -> int:
     and the phases' checkpoints."""
     from train.checkpoint import load_checkpoint
 
-    evaluation = json.loads((out / "eval.json").read_text())
+    evaluation = read_json(out / "eval.json")
     phases_in_order = list(dict.fromkeys(run["phase"] for run in evaluation["runs"]))
-    checkpoints = [load_checkpoint(out / name / "checkpoint.msgpack") for name in phases_in_order]
+    checkpoints = [load_checkpoint(out / name / "checkpoint.msgpack",
+                                   run_id=read_json(out / name / "config.json").get("run_id"))
+                   for name in phases_in_order]
     params = jax.tree.map(lambda *xs: np.concatenate(xs), *[c.params for c in checkpoints])
     evaluation["summary"] = summary.summarise(evaluation)
     write_json(out / "eval.json", evaluation)
@@ -201,6 +209,7 @@ def run_iterations(phase: dict, args) -> int:
     return runs * phase["config"].num_iterations
 
 
+@stops_cleanly
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.report is not None:
@@ -211,11 +220,24 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     out = args.out or Path("runs") / f"intent_choice-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
+        if args.resume and args.out is None:
+            raise ValueError("--resume continues the run in a folder: give it as --out DIR")
         check_writable(out)
         plan = phases(args)
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    try:
+        with claimed(out, existing_mode(args)) as folder:
+            return run_phases(args, plan, out, folder.stamp())
+    except (RunFolderError, CheckpointError) as error:  # the folder, or a file in it
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+def run_phases(args: argparse.Namespace, plan: list[dict], out: Path, stamp: dict) -> int:
+    """Train the phases in `out`'s subfolders (each resumed or refused as the arguments say),
+    evaluate every trained run, write the report; returns the exit code."""
 
     def log(line: str) -> None:
         print(line, flush=True)
@@ -239,8 +261,8 @@ def main(argv: list[str] | None = None) -> int:
         f"quiet 2-core CPU), plus compilation (~30 s per phase) and evaluation; the progress "
         f"lines measure it on this machine")
     write_json(out / "config.json", {
-        "algorithm": "intent_choice", "omegas": list(args.omega), "seeds": list(args.seeds),
-        "sharing": list(sharing),
+        **stamp, "algorithm": "intent_choice", "omegas": list(args.omega),
+        "seeds": list(args.seeds), "sharing": list(sharing),
         "phases": [{"name": p["name"], "config": p["config"].to_dict(),
                     "variants": p["variants"]} for p in plan],
         "evaluation": dataclasses.asdict(eval_config), "versions": {
@@ -255,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             learner=phase["config"], seeds=args.seeds, sharing=sharing, out=out / phase["name"],
             evaluation=None, progress_reports=args.progress_reports,
             variants=tuple(phase["variants"]), later_s_per_s=later)
-        result = run_experiment(experiment, env=env, log=log)
+        result = run_experiment(experiment, env=env, log=log, existing=existing_mode(args))
         results.append((phase, result))
         if result.status != "complete":
             status = result.status
@@ -279,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
             trainer = Trainer(plan[0]["config"], env)
             evaluation = ev.evaluate(env, trainer.apply, params, runs, eval_config, progress=log)
             evaluation["status"] = status
+            evaluation.update(stamp)
             joint = results[0][1]
             if joint.metrics is not None:
                 evaluation["training_choices"] = summary.training_choices(joint.metrics, joint.runs)
@@ -290,9 +313,10 @@ def main(argv: list[str] | None = None) -> int:
             log("evaluation interrupted; the checkpoints and metrics are kept")
             status += ", evaluation interrupted"
     timing["wall_s"] = time.perf_counter() - wall_start
-    write_json(out / "run.json", {"status": status, "timing": timing})
+    write_json(out / "run.json", {**stamp, "status": status, "timing": timing})
     log(f"done ({status}) in {timing['wall_s']:.1f} s; files in {out}/")
-    return 0 if status == "complete" else 130
+    stopped = [r.signum for _, r in results if r.signum is not None]
+    return 0 if status == "complete" else exit_code(stopped[0] if stopped else signal.SIGINT)
 
 
 if __name__ == "__main__":

@@ -39,8 +39,10 @@ from train.dqn import (
     _non_negative,
     _positive,
     add_compile_cache_arguments,
+    add_run_folder_arguments,
     parse_seeds,
 )
+from train.interrupts import stops_cleanly
 
 DEFAULT_LAYOUTS = ("paper", "two_by_two", "one_by_three", "dense")
 PAPER_SUMMARIES = (Path("train/results/main-job-planner-20seeds/summary.json"),
@@ -91,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a line added under summary.md's table (repeatable), e.g. which "
                              "layouts were not run and why")
     add_compile_cache_arguments(parser)
+    add_run_folder_arguments(parser)
     return parser
 
 
@@ -118,6 +121,8 @@ def reproduce_argv(args: argparse.Namespace, layout: str) -> list[str]:
     argv += ["--compile-cache", str(args.compile_cache)]
     if args.no_compile_cache:
         argv.append("--no-compile-cache")
+    if args.resume or args.overwrite:  # each layout's folder: finished ones are read back
+        argv.append("--resume" if args.resume else "--overwrite")
     return argv
 
 
@@ -266,6 +271,7 @@ def find_paper(path: Path | None) -> tuple[dict | None, Path | None]:
     return None, None
 
 
+@stops_cleanly
 def main(argv: list[str] | None = None) -> int:
     from jaxmerge.layout import LAYOUTS
 

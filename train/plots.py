@@ -21,6 +21,19 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, path: Path, metadata: dict[str, str] | None = None) -> Path:
+    """Write `fig` as a PNG atomically (`train.run_folder.atomic_write`), with text chunks
+    `metadata` (e.g. the run id of the run folder it belongs to), and close it."""
+    import io
+
+    from train.run_folder import atomic_write
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, metadata=metadata)
+    _pyplot().close(fig)
+    return atomic_write(Path(path), buffer.getvalue())
+
+
 def _step_axis(ax) -> None:
     """Env-step counts in engineering notation ("50k", "1.2M") and at most 6 ticks, so that
     large counts do not run together (matplotlib prints up to 1e6 in full by default)."""
@@ -30,7 +43,8 @@ def _step_axis(ax) -> None:
     ax.xaxis.set_major_formatter(EngFormatter(sep=""))
 
 
-def learning_curves(path: Path, curves: Sequence[dict[str, Any]], title: str = "") -> Path:
+def learning_curves(path: Path, curves: Sequence[dict[str, Any]], title: str = "",
+                    metadata: dict[str, str] | None = None) -> Path:
     """Episode return and crash rate against env steps, one line per run.
 
     Args:
@@ -66,9 +80,7 @@ def learning_curves(path: Path, curves: Sequence[dict[str, Any]], title: str = "
         ax.grid(alpha=0.3)
     axes[2].set_yscale("log")
     fig.suptitle(title)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, metadata)
 
 
 def table1_comparison(path: Path, labels: Sequence[str], ours: dict[str, np.ndarray],
@@ -115,9 +127,7 @@ def table1_comparison(path: Path, labels: Sequence[str], ours: dict[str, np.ndar
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(title + ("\nerror bars: " + "; ".join(sorted(kinds)) if kinds else ""),
                  fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _case_colours(count: int):
@@ -197,9 +207,7 @@ def intent_choice_figure(path: Path, summary: dict[str, Any], cases: Sequence[st
         ax.set_ylabel("% of (seed, start) pairs")
         ax.legend(fontsize=7)
     fig.suptitle(f"The sender's intent choice ({scenario.replace('_', ' ')})")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def sender_learning(path: Path, counts: Sequence[np.ndarray], labels: Sequence[str],
@@ -226,9 +234,7 @@ def sender_learning(path: Path, counts: Sequence[np.ndarray], labels: Sequence[s
         ax.set_title(label)
     axes[0, -1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.suptitle("cases chosen during training (epsilon-greedy)")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def scenario_learning_curves(path: Path, curves: dict[str, dict[str, np.ndarray]],
@@ -257,9 +263,7 @@ def scenario_learning_curves(path: Path, curves: dict[str, dict[str, np.ndarray]
         ax.grid(alpha=0.3)
     axes[0].legend(loc="lower right")
     fig.suptitle(title + "\nbands: mean ± 1.96 standard errors over runs", fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def effect_bars(path: Path, labels: Sequence[str], estimate: np.ndarray, low: np.ndarray,
@@ -287,6 +291,4 @@ def effect_bars(path: Path, labels: Sequence[str], estimate: np.ndarray, low: np
     ax.set_ylabel(ylabel)
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(title, fontsize=9)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -57,6 +57,7 @@ from jaxmerge import scenario as sc
 from jaxmerge.layout import LAYOUTS
 from train import stats
 from train.agents.mapqn import config as mapqn_presets
+from train.checkpoint import CheckpointError
 from train.dqn import (
     SINGLE_AGENT_LAYOUT,
     add_common_arguments,
@@ -64,6 +65,8 @@ from train.dqn import (
     check_writable,
     config_from_args,
     evaluate_trained,
+    existing_mode,
+    exit_status,
     learner_value,
     multi_agent,
     reference_settings,
@@ -72,8 +75,10 @@ from train.dqn import (
     trained_runs,
 )
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
-from train.experiment import ExperimentConfig, read_learner_config, run_experiment, write_json
+from train.experiment import ExperimentConfig, learner_config, run_experiment, write_json
+from train.interrupts import stops_cleanly
 from train.plots import table1_comparison
+from train.run_folder import RunFolderError, check_same_run
 
 DEFAULT_OUT = Path("train/results")
 LAYOUT_OUT = Path("train/results/layouts")  # --layout NAME: LAYOUT_OUT / NAME
@@ -735,6 +740,13 @@ def matching_specialists(run_folder: Path) -> dict | None:
     return evaluation if theirs == ours else None
 
 
+def read_finished_run(folder: Path):
+    """(learner config, eval.json, run.json) of a finished experiment folder (`--from-run`),
+    its files checked to belong to one run; one-line errors naming the file."""
+    files = check_same_run(folder, ("config.json", "eval.json", "run.json"))
+    return learner_config(files["config.json"]), files["eval.json"], files["run.json"]
+
+
 def check_layout_args(args: argparse.Namespace) -> None:
     """A one-line `ValueError` for arguments that do not go with `--layout NAME`."""
     multi_agent(args)  # an unknown layout, or a single-agent --preset with a layout
@@ -777,10 +789,7 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
         elif args.from_run is None:
             config = config_from_args(args)
         else:
-            training = args.from_run
-            config = read_learner_config(training)
-            evaluation = json.loads((training / "eval.json").read_text())
-            run = json.loads((training / "run.json").read_text())
+            config, evaluation, run = read_finished_run(args.from_run)
         source = args.from_run or args.evaluate_run
         if source is not None and getattr(config, "layout", None) != args.layout:
             raise ValueError(f"{source} trained layout {getattr(config, 'layout', 'paper')!r}, "
@@ -798,8 +807,13 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
         if args.evaluate_run is None:
             exp = ExperimentConfig(learner=config, seeds=args.seeds, sharing=(True, False),
                                    out=out / "training", evaluation=None)
-            result, evaluation = run_layout(exp, args.layout, args.eval_starts, log,
-                                            **reference_settings(args))
+            try:
+                result, evaluation = run_layout(exp, args.layout, args.eval_starts, log,
+                                                existing=existing_mode(args),
+                                                **reference_settings(args))
+            except (RunFolderError, CheckpointError) as error:
+                print(f"error: {error}", file=sys.stderr)
+                return 2
         else:
             exp = ExperimentConfig(learner=config,
                                    seeds=tuple(dict.fromkeys(r["seed"] for r in trained.runs)),
@@ -809,7 +823,7 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
                                                   log, **reference_settings(args))
         if evaluation is None:
             print("no evaluation (interrupted): no table written", file=sys.stderr)
-            return 130
+            return exit_status(result)
         timing, status, seeds = dict(result.timing), result.status, len(exp.seeds)
         if args.evaluate_run is None:
             timing["reproduce_wall_s"] = time.perf_counter() - wall_start
@@ -837,6 +851,7 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
     return 0 if status.startswith("complete") else 130
 
 
+@stops_cleanly
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     wall_start = time.perf_counter()
@@ -853,9 +868,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.from_run is None:
             config = config_from_args(args)
         else:
-            config = read_learner_config(args.from_run)
-            evaluation = json.loads((args.from_run / "eval.json").read_text())
-            run = json.loads((args.from_run / "run.json").read_text())
+            config, evaluation, run = read_finished_run(args.from_run)
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -871,18 +884,27 @@ def main(argv: list[str] | None = None) -> int:
                                                      reference=not args.no_reference,
                                                      reference_seeds=learner_value(
                                                          args.reference_seeds, False)))
-        result = run_experiment(exp, log=lambda line: print(line, flush=True))
+        log = lambda line: print(line, flush=True)  # noqa: E731
+        try:
+            result = run_experiment(exp, log=log, existing=existing_mode(args))
+        except (RunFolderError, CheckpointError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
         if result.evaluation is None:
             print("no evaluation (interrupted): no table written", file=sys.stderr)
-            return 130
+            return exit_status(result)
         evaluation, timing, status = result.evaluation, dict(result.timing), result.status
         seeds = len(args.seeds)
         specialists = None
         if args.specialists:
             print("the specialists: per intent, trained with sharing on its cases alone",
                   flush=True)
-            more = run_experiment(specialists_experiment(exp),
-                                  log=lambda line: print(line, flush=True))
+            try:
+                more = run_experiment(specialists_experiment(exp), log=log,
+                                      existing=existing_mode(args))
+            except (RunFolderError, CheckpointError) as error:
+                print(f"error: {error}", file=sys.stderr)
+                return 2
             if more.evaluation is None:
                 print("specialists interrupted: Table 1 without them", file=sys.stderr)
             else:

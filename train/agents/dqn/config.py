@@ -17,7 +17,14 @@ import dataclasses
 import math
 from typing import Any, ClassVar
 
-from train.agents.config_base import LearnerConfig
+from train.agents.config_base import (
+    AT_LEAST_ONE,
+    NON_NEGATIVE,
+    POSITIVE,
+    SHARE,
+    UNIT,
+    LearnerConfig,
+)
 
 PRESETS = ("paper", "fast")
 
@@ -90,37 +97,20 @@ class DQNConfig(LearnerConfig):
     algorithm: ClassVar[str] = "dqn"
     ADDED_FIELDS: ClassVar[dict[str, Any]] = ADDED_FIELDS
 
+    # Each field's range (`LearnerConfig` checks them, and every field's type).
+    RULES: ClassVar[dict] = {
+        "hidden_sizes": AT_LEAST_ONE, "learning_rate": POSITIVE,
+        "learning_rate_final": NON_NEGATIVE, "buffer_size": AT_LEAST_ONE,
+        "learning_starts": NON_NEGATIVE, "batch_size": AT_LEAST_ONE, "gamma": UNIT,
+        "train_freq": AT_LEAST_ONE, "gradient_steps": AT_LEAST_ONE,
+        "target_update_interval": AT_LEAST_ONE, "target_update_gradient_steps": NON_NEGATIVE,
+        "tau": SHARE, "total_steps": AT_LEAST_ONE, "n_envs": AT_LEAST_ONE,
+        "exploration_fraction": SHARE, "exploration_initial_eps": UNIT,
+        "exploration_final_eps": UNIT, "max_grad_norm": POSITIVE, "huber_delta": POSITIVE,
+        "adam_eps": POSITIVE}
+
     def __post_init__(self):
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        positive = ("buffer_size", "batch_size", "train_freq", "gradient_steps",
-                    "target_update_interval", "total_steps", "n_envs")
-        for name in positive:
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        for name in ("learning_starts", "target_update_gradient_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
-            raise ValueError(f"hidden_sizes must be non-empty and positive, got "
-                             f"{self.hidden_sizes}")
-        if self.learning_rate_final is not None and not self.learning_rate_final >= 0.0:
-            raise ValueError(f"learning_rate_final must be None or >= 0, got "
-                             f"{self.learning_rate_final}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
-        if not 0.0 < self.exploration_fraction <= 1.0:
-            raise ValueError(f"exploration_fraction must lie in (0, 1], got "
-                             f"{self.exploration_fraction}")
-        for name in ("exploration_initial_eps", "exploration_final_eps"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
-        for name in ("learning_rate", "max_grad_norm", "huber_delta", "adam_eps"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        super().__post_init__()  # every field's type and rule
         if self.learning_starts >= self.total_steps:
             raise ValueError(f"learning_starts ({self.learning_starts}) must be below "
                              f"total_steps ({self.total_steps}): no update would ever run")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import ClassVar
 
-from train.agents.config_base import LearnerConfig
+from train.agents.config_base import POSITIVE, SHARE, UNIT, LearnerConfig
 from train.agents.pqn.config import PQNConfig, pqn
 
 
@@ -41,23 +41,18 @@ class IntentChoiceConfig(LearnerConfig):
 
     algorithm: ClassVar[str] = "intent_choice"
     NESTED: ClassVar[dict[str, type]] = {"receiver": PQNConfig}
+    # Each field's range (`LearnerConfig` checks them, and every field's type).
+    RULES: ClassVar[dict] = {"sender_epsilon_initial": UNIT, "sender_epsilon_final": UNIT,
+                             "sender_exploration_fraction": SHARE, "ridge": POSITIVE,
+                             "forgetting": UNIT}
 
     def __post_init__(self):
-        if not isinstance(self.receiver, PQNConfig):
-            raise TypeError(f"receiver must be a PQNConfig, got {type(self.receiver).__name__}")
+        super().__post_init__()  # every field's type (the receiver a PQNConfig) and rule
         if self.receiver.select_every:
             # PQN's selection scores the greedy receiver on uniform cases, not on the cases the
             # sender chooses, so it would select for another problem.
             raise ValueError("the receiver's best-policy selection (select_every) is not "
                              "supported with a choosing sender; set it to 0")
-        for name in ("sender_epsilon_initial", "sender_epsilon_final", "forgetting"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
-        if not 0.0 < self.sender_exploration_fraction <= 1.0:
-            raise ValueError(f"sender_exploration_fraction must lie in (0, 1], got "
-                             f"{self.sender_exploration_fraction}")
-        if not self.ridge > 0.0:
-            raise ValueError(f"ridge must be > 0, got {self.ridge}")
 
     # ---------------------------------------------------------------- the loop's counts
     @property

@@ -48,15 +48,11 @@ class MAPQNConfig(PQNConfig):
     algorithm: ClassVar[str] = "mapqn"
     LEGACY_ALGORITHM: ClassVar[str] = "mapqn"
     ADDED_FIELDS: ClassVar[dict] = {}
+    # PQN's ranges, and the choices of the layout (read when checked) and the mixer.
+    RULES: ClassVar[dict] = {**PQNConfig.RULES, "layout": LAYOUTS, "mixer": MIXERS}
 
     def __post_init__(self):
         super().__post_init__()
-        if self.layout not in LAYOUTS:
-            raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {self.layout!r}")
-        if self.mixer not in MIXERS:
-            raise ValueError(f"mixer must be one of {MIXERS}, got {self.mixer!r}")
-        if not isinstance(self.agent_id, bool):
-            raise ValueError(f"agent_id must be a bool, got {self.agent_id!r}")
         for name in ("select_every", "demo_starts", "exploration_duration_mu"):
             if getattr(self, name):
                 raise ValueError(f"{name} is a single-agent PQN feature; the multi-agent "

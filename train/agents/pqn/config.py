@@ -18,7 +18,14 @@ from __future__ import annotations
 import dataclasses
 from typing import ClassVar
 
-from train.agents.config_base import LearnerConfig
+from train.agents.config_base import (
+    AT_LEAST_ONE,
+    NON_NEGATIVE,
+    POSITIVE,
+    SHARE,
+    UNIT,
+    LearnerConfig,
+)
 
 LOSSES = ("mse", "huber")
 TRACES = ("peng", "watkins")
@@ -118,47 +125,24 @@ class PQNConfig(LearnerConfig):
     # Runs written before the demonstrations had none.
     ADDED_FIELDS: ClassVar[dict] = {"demo_starts": 0, "demo_batch": 128, "demo_weight": 1.0,
                                     "demo_margin": 0.1}
+    # Each field's range or choices (`LearnerConfig` checks them, and every field's type).
+    RULES: ClassVar[dict] = {
+        "hidden_sizes": AT_LEAST_ONE, "n_envs": AT_LEAST_ONE, "rollout_steps": AT_LEAST_ONE,
+        "num_iterations": AT_LEAST_ONE, "epochs": AT_LEAST_ONE, "minibatches": AT_LEAST_ONE,
+        "replay_rollouts": AT_LEAST_ONE, "select_starts": AT_LEAST_ONE,
+        "demo_batch": AT_LEAST_ONE, "select_every": NON_NEGATIVE, "demo_starts": NON_NEGATIVE,
+        "learning_rate": POSITIVE, "learning_rate_final": NON_NEGATIVE,
+        "max_grad_norm": POSITIVE, "adam_eps": POSITIVE, "gamma": UNIT, "lam": UNIT,
+        "trace": TRACES, "loss": LOSSES, "exploration_initial_eps": UNIT,
+        "exploration_final_eps": UNIT, "exploration_fraction": SHARE,
+        "exploration_spread": NON_NEGATIVE, "exploration_duration_mu": NON_NEGATIVE,
+        "demo_weight": NON_NEGATIVE, "demo_margin": NON_NEGATIVE}
 
     def __post_init__(self):
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        for name in ("n_envs", "rollout_steps", "num_iterations", "epochs", "minibatches",
-                     "replay_rollouts", "select_starts", "demo_batch"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        for name in ("select_every", "demo_starts"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
-            raise ValueError(f"hidden_sizes must be non-empty and positive, got "
-                             f"{self.hidden_sizes}")
+        super().__post_init__()  # every field's type and rule
         if (self.rollout_steps * self.n_envs) % self.minibatches:
             raise ValueError(f"minibatches ({self.minibatches}) must divide rollout_steps x "
                              f"n_envs ({self.rollout_steps} x {self.n_envs})")
-        if self.trace not in TRACES:
-            raise ValueError(f"trace must be one of {TRACES}, got {self.trace!r}")
-        if self.loss not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
-        for name in ("gamma", "lam", "exploration_initial_eps", "exploration_final_eps"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
-        if not 0.0 < self.exploration_fraction <= 1.0:
-            raise ValueError(f"exploration_fraction must lie in (0, 1], got "
-                             f"{self.exploration_fraction}")
-        if not self.exploration_duration_mu >= 0.0:
-            raise ValueError(f"exploration_duration_mu must be >= 0, got "
-                             f"{self.exploration_duration_mu}")
-        if not self.exploration_spread >= 0.0:
-            raise ValueError(f"exploration_spread must be >= 0, got {self.exploration_spread}")
-        for name in ("demo_weight", "demo_margin"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("learning_rate", "max_grad_norm", "adam_eps"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.learning_rate_final >= 0.0:
-            raise ValueError(f"learning_rate_final must be >= 0, got {self.learning_rate_final}")
 
     # ---------------------------------------------------------------- derived
     @property
