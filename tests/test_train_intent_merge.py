@@ -180,7 +180,7 @@ def test_table1_from_the_cli_evaluation(cli_run, tmp_path):
     ("train.dqn", ["--seeds", "0"], "--seeds takes a count"),
     ("train.reproduce", ["--seeds", "0"], "--seeds takes a count"),
     ("train.dqn", ["--out", "/proc/jaxmerge-test"], "cannot write to --out"),
-    ("train.dqn", ["--n-envs", "0"], "must be >= 1"),
+    ("train.dqn", ["--n-envs", "0"], "needs an int >= 1"),
 ])
 def test_bad_input_is_a_one_line_error(module, args, message):
     proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
