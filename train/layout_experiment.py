@@ -43,6 +43,7 @@ from train.dqn import (
     parse_seeds,
 )
 from train.interrupts import stops_cleanly
+from train.run_folder import atomic_write
 
 DEFAULT_LAYOUTS = ("paper", "two_by_two", "one_by_three", "dense")
 PAPER_SUMMARIES = (Path("train/results/main-job-planner-20seeds/summary.json"),
@@ -245,8 +246,8 @@ def write_summary(out: Path, layouts: list[dict[str, Any]], paper: dict[str, Any
                  "multi-agent PQN), so it sits beside the layouts, not on the same footing; "
                  "it has no any-vehicle crash figure.", ""]
     text += [*notes]
-    (out / "summary.md").write_text("\n".join(text) + "\n")
-    (out / "summary.json").write_text(json.dumps(reproduce._json_ready(
+    atomic_write(out / "summary.md", "\n".join(text) + "\n")
+    atomic_write(out / "summary.json", json.dumps(reproduce._json_ready(
         {"layouts": layouts, "paper": paper}), indent=2) + "\n")
     effect_bars(out / "sharing_by_layout.png", [display_name(line["layout"]) for line in lines],
                 np.array([np.nan if line.get("effect_reward_diff") is None

@@ -31,6 +31,7 @@ independent trials). Every CI is `train.stats`'.
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,7 @@ import numpy as np
 
 from train import stats
 from train.evaluation import mean_se
+from train.run_folder import atomic_write
 
 SCENARIOS = ("sharing", "no_sharing")
 METRICS = ("return", "merged", "receiver_crash", "any_crash")
@@ -360,10 +362,11 @@ def reference_markdown(rows: list[dict], check: dict[str, Any]) -> list[str]:
 
 def write_csv(path: Path, rows: list[dict]) -> None:
     keys = list(dict.fromkeys(k for row in rows for k in row))
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write(path, text.getvalue())
 
 
 def scenario_curves(metrics_csv: Path) -> dict[str, dict[str, np.ndarray]]:
@@ -421,7 +424,7 @@ def write_layout_results(out: Path, evaluation: dict[str, Any], cases: list[tupl
     if checked:
         sections += reference_markdown(checked, evaluation["reference"])
     text = markdown(rows, groups, mean, title, sections + notes)
-    (out / "table.md").write_text(text)
+    atomic_write(out / "table.md", text)
     write_csv(out / "table.csv", [*rows, *groups, mean])
     labelled = [*rows, *groups, mean]
     effect_bars(out / "sharing_effect.png", [r["case"] for r in labelled],
@@ -434,7 +437,7 @@ def write_layout_results(out: Path, evaluation: dict[str, Any], cases: list[tupl
     if metrics_csv is not None and metrics_csv.exists():
         scenario_learning_curves(out / "learning_curves.png", scenario_curves(metrics_csv),
                                  title=title)
-    (out / "summary.json").write_text(json.dumps(_json_ready({
+    atomic_write(out / "summary.json", json.dumps(_json_ready({
         **(extra or {}), "title": title, "status": status, "timing": timing,
         "cases": [r["case"] for r in rows], "rows": rows, "groups": groups,
         "aggregate": mean, "who_crashes": who, "reference": checked,

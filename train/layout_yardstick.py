@@ -40,6 +40,7 @@ from jaxmerge.layout_feasibility import case_arrays, case_label, sender_cases
 from jaxmerge.layout_planning import LayoutPlanner, movers_arg
 from jaxmerge.multi_agent import MultiAgentMerge
 from train.agents.mapqn.evaluate import greedy_episode
+from train.run_folder import atomic_write
 
 DEFAULT_OUT = Path("train/results/layouts")
 DEFAULT_LAYOUTS = ("two_by_two", "one_by_three", "dense")
@@ -195,8 +196,8 @@ def main(argv=None) -> dict[str, Any]:
                   f"highway-env: {run['reference']}", flush=True)
         report["layouts"][name] = row
         args.out.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(report, indent=1))
-        (args.out / "yardstick.md").write_text(markdown(report))
+        atomic_write(path, json.dumps(report, indent=1))
+        atomic_write(args.out / "yardstick.md", markdown(report))
     return report
 
 

@@ -21,15 +21,17 @@ def _pyplot():
     return plt
 
 
-def save_figure(fig, path: Path, metadata: dict[str, str] | None = None) -> Path:
+def save_figure(fig, path: Path, metadata: dict[str, str] | None = None,
+                dpi: float | str = 110) -> Path:
     """Write `fig` as a PNG atomically (`train.run_folder.atomic_write`), with text chunks
-    `metadata` (e.g. the run id of the run folder it belongs to), and close it."""
+    `metadata` (e.g. the run id of the run folder it belongs to), and close it; `dpi`
+    "figure" keeps the figure's own (a figure sized in pixels)."""
     import io
 
     from train.run_folder import atomic_write
 
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, metadata=metadata)
+    fig.savefig(buffer, format="png", dpi=dpi, metadata=metadata)
     _pyplot().close(fig)
     return atomic_write(Path(path), buffer.getvalue())
 

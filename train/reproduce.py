@@ -45,6 +45,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import io
 import json
 import sys
 import time
@@ -78,7 +79,7 @@ from train.evaluation import CASE_LABELS, EvalConfig, mean_se
 from train.experiment import ExperimentConfig, learner_config, run_experiment, write_json
 from train.interrupts import stops_cleanly
 from train.plots import table1_comparison
-from train.run_folder import RunFolderError, check_same_run
+from train.run_folder import RunFolderError, atomic_write, check_same_run
 
 DEFAULT_OUT = Path("train/results")
 LAYOUT_OUT = Path("train/results/layouts")  # --layout NAME: LAYOUT_OUT / NAME
@@ -663,11 +664,12 @@ def specialist_seed_means(evaluation: dict[str, Any]) -> np.ndarray:
 
 
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["case", *rows[0].keys()])
-        writer.writeheader()
-        for label, row in zip(CASE_LABELS, rows, strict=True):
-            writer.writerow({"case": label, **row})
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=["case", *rows[0].keys()])
+    writer.writeheader()
+    for label, row in zip(CASE_LABELS, rows, strict=True):
+        writer.writerow({"case": label, **row})
+    atomic_write(path, text.getvalue())
 
 
 def _json_ready(value: Any) -> Any:
@@ -710,14 +712,14 @@ def write_results(out: Path, evaluation: dict[str, Any], title: str, seeds: int,
             f"evaluation: {timing.get('eval_s', float('nan')):.1f} s; statistics over seeds: "
             f"{timing['statistics_s']:.2f} s",
             f"- status: {status}", ""]
-    (out / "table1.md").write_text("\n".join(text))
+    atomic_write(out / "table1.md", "\n".join(text))
     write_csv(out / "table1.csv", rows)
     ours = {f"{k}_{s}": np.array([r[f"{k}_reward_{s}"] for r in rows])
             for k in ("sharing", "no_sharing") for s in ("mean", "se", "ci_low", "ci_high")}
     paper = {f"{k}_{s}": np.array([r[f"paper_{k}_reward_{s}"] for r in rows])
              for k in ("sharing", "no_sharing") for s in ("mean", "se")}
     table1_comparison(out / "table1.png", CASE_LABELS, ours, paper, title=title)
-    (out / "summary.json").write_text(json.dumps(_json_ready({
+    atomic_write(out / "summary.json", json.dumps(_json_ready({
         "checks": verdict, "timing": timing, "rows": rows, "aggregate": aggregate,
         "statistics": {"confidence": stats.CONFIDENCE, "n_resamples": stats.N_RESAMPLES,
                        "seed": stats.SEED, "over": "seeds (runs) per scenario"},

@@ -43,6 +43,8 @@ from jaxmerge import scenario as sc
 from train import stats
 from train.dqn import check_writable
 from train.evaluation import CASE_LABELS, EvalConfig
+from train.plots import save_figure
+from train.run_folder import atomic_write
 
 DEFAULT_OUT = Path("train/results/yardstick")
 MAX_RUN_GUIDES = 8  # trained policies guiding a level's first search (`--guide-runs`)
@@ -237,8 +239,7 @@ def figure(summary: dict, path: Path) -> None:
     ax.set_title("A receiver that plans (bars: nominal start; whiskers: jittered starts' "
                  "95 % CI)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -250,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         document = json.loads(path.read_text())
-        (args.out / "yardstick.md").write_text(markdown(document["summary"],
+        atomic_write(args.out / "yardstick.md", markdown(document["summary"],
                                                         document["starts"]["jittered"]))
         figure(document["summary"], args.out / "yardstick.png")
         return 0
@@ -333,8 +334,8 @@ def main(argv: list[str] | None = None) -> int:
                     "devices": [str(d) for d in jax.devices()]},
         "date": time.strftime("%Y-%m-%d %H:%M"),
     }
-    (args.out / "yardstick.json").write_text(json.dumps(document, indent=1))
-    (args.out / "yardstick.md").write_text(markdown(summary, args.starts))
+    atomic_write(args.out / "yardstick.json", json.dumps(document, indent=1))
+    atomic_write(args.out / "yardstick.md", markdown(summary, args.starts))
     figure(summary, args.out / "yardstick.png")
     print(markdown(summary, args.starts))
     levels = ", ".join(f"{level} {seconds:.0f} s" for level, seconds in timings.items())

@@ -15,6 +15,7 @@ from train.agents.intent_choice import bandit
 from train.agents.intent_choice.evaluate import reference_episode, run_params_of, start_scenario
 from train.agents.intent_choice.summary import START_DEPENDENCE_MARGIN
 from train.evaluation import CASE_LABELS
+from train.run_folder import atomic_write
 
 
 def _ci(interval: dict[str, float], scale: float = 1.0, digits: int = 2) -> str:
@@ -260,7 +261,7 @@ def write_report(out, evaluation: dict[str, Any], params) -> str:
 
     out = Path(out)
     text = markdown(evaluation)
-    (out / "intent_choice.md").write_text(text)
+    atomic_write(out / "intent_choice.md", text)
     plots.intent_choice_figure(out / "choices.png", evaluation["summary"], list(CASE_LABELS))
     learning = evaluation.get("training_choices")
     if learning:
@@ -268,6 +269,6 @@ def write_report(out, evaluation: dict[str, Any], params) -> str:
                               list(learning), list(CASE_LABELS))
     panels = trajectory_panels(evaluation, params)
     if panels is not None:
-        render.figure2(panels).savefig(out / "trajectory.png")
+        plots.save_figure(render.figure2(panels), out / "trajectory.png", dpi="figure")
     return "\n".join(line for line in text.splitlines()
                      if line.startswith("| ") and "learned choice" in line)

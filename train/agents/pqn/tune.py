@@ -65,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)
     try:
-        config = pqn(args.n_envs).replace(**dict(args.settings))
-    except (TypeError, ValueError) as error:
+        config = pqn(args.n_envs).with_settings(args.settings)
+    except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     env = jaxmerge.IntentMerge()
