@@ -489,7 +489,8 @@ def test_start_fields_must_be_finite_numbers(field, value):
 
 
 @FEW
-@given(st.sampled_from(["s_jitter", "speed_jitter"]), st.floats(max_value=-1e-9))
+@given(st.sampled_from(["s_jitter", "speed_jitter"]),
+       st.floats(max_value=-1e-9, allow_infinity=False))  # -inf: "must be finite" first
 def test_jitters_are_half_widths(field, value):
     with pytest.raises(ValueError, match=f"^{field} must be >= 0"):
         Start("a-b-0", 50.0, 25.0, **{field: value})

@@ -31,6 +31,7 @@ import sys
 import time
 from pathlib import Path
 
+from jaxmerge.inputs import JAX_SEED_LIMIT
 from jaxmerge.layout import LAYOUTS
 from train import agents, compile_cache, interrupts
 from train.agents.dqn import config as dqn_presets
@@ -77,9 +78,6 @@ def learner_value(value, multi: bool):
     return value
 
 
-# `jax.random.key` keeps a seed's low 32 bits (without jax_enable_x64, as here): 2**32 gives
-# seed 0's key, and from 2**63 it overflows. Seeds are therefore ints in 0..2**32 - 1.
-SEED_LIMIT = 2**32
 # Every seed is trained (in both scenarios) side by side in one program: more than this many in
 # one command is a typo, not a job (and would build the list for minutes).
 MAX_SEEDS = 10_000
@@ -87,7 +85,7 @@ MAX_SEEDS = 10_000
 
 def parse_seeds(text: str) -> tuple[int, ...]:
     """"5" -> seeds 0..4; "0,3,7" -> those seeds; "10-14" -> 10..14. Each seed is an int in
-    0..2**32 - 1 (`SEED_LIMIT`), at most `MAX_SEEDS` of them, distinct."""
+    0..2**32 - 1 (`jaxmerge.inputs.JAX_SEED_LIMIT`), at most `MAX_SEEDS` of them, distinct."""
     text = text.strip()
     try:
         if "," in text:
@@ -111,10 +109,10 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     if count > MAX_SEEDS:
         raise argparse.ArgumentTypeError(f"{text!r} is {count} seeds; one command trains at "
                                          f"most {MAX_SEEDS}")
-    bad = [seed for seed in seeds if not 0 <= seed < SEED_LIMIT]
+    bad = [seed for seed in seeds if not 0 <= seed < JAX_SEED_LIMIT]
     if bad:
         raise argparse.ArgumentTypeError(
-            f"seed {bad[0]} is out of range: seeds are ints in 0..{SEED_LIMIT - 1} "
+            f"seed {bad[0]} is out of range: seeds are ints in 0..{JAX_SEED_LIMIT - 1} "
             "(jax.random.key keeps 32 bits of a seed)")
     if len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"--seeds must be distinct non-negative ints: {text!r}")

@@ -47,7 +47,7 @@ from train.plots import learning_curves
 from train.run_folder import (
     RunFolder,
     RunFolderError,
-    _json_default,
+    as_json,
     atomic_write,
     check_same_run,
     claimed,
@@ -349,7 +349,7 @@ def check_resumable(out: Path, written: dict[str, Any], wanted: dict[str, Any]) 
                        (LEARNER_KEY, "learner config"), ("runs", "set of runs"),
                        ("evaluation", "evaluation settings"),
                        ("experiment", "experiment settings")):
-        mine = json.loads(json.dumps(wanted.get(key), default=_json_default))
+        mine = as_json(wanted.get(key))
         if written.get(key) != mine:
             if key == LEARNER_KEY and isinstance(written.get(key), dict):
                 diff = sorted(k for k in set(written[key]) | set(mine)
@@ -445,16 +445,17 @@ def _run(exp: ExperimentConfig, env, log: Callable[[str], None], folder: RunFold
 
     train_start = None
     pending = None  # (t0, size, metrics not yet fetched) of the chunk in flight
-    snapshot_at = [None, -math.inf]  # (iteration, time) of the last snapshot written
+    snapshot_iteration, snapshot_time = None, -math.inf  # of the last snapshot written
     resumed_from = 0
 
     def snapshot(state) -> None:
+        nonlocal snapshot_iteration, snapshot_time
         save_snapshot(out / SNAPSHOT_NAME, state,
                       {k: np.concatenate(v, axis=1) for k, v in collected.items()},
                       done_iterations, stamp,
                       {"train_s": timing.get("train_s_before", 0.0)
                        + time.perf_counter() - train_start})
-        snapshot_at[:] = [done_iterations, time.perf_counter()]
+        snapshot_iteration, snapshot_time = done_iterations, time.perf_counter()
 
     def record(t0: int, size: int, metrics) -> None:
         nonlocal done_iterations, pending
@@ -505,7 +506,7 @@ def _run(exp: ExperimentConfig, env, log: Callable[[str], None], folder: RunFold
                     done_iterations) else collected
                 resumed_from = done_iterations
                 timing["train_s_before"] = float(extra.get("train_s", 0.0))
-                snapshot_at[0] = done_iterations
+                snapshot_iteration = done_iterations
                 log(f"resuming {out} (run {folder.run_id}) at iteration "
                     f"{done_iterations}/{total}")
             else:
@@ -530,7 +531,7 @@ def _run(exp: ExperimentConfig, env, log: Callable[[str], None], folder: RunFold
             state, metrics = compiled[size](state, t0, env_params, hyper)
             pending = (t0, size, metrics)
             record(*pending)
-            if time.perf_counter() - snapshot_at[1] >= exp.snapshot_every_s:
+            if time.perf_counter() - snapshot_time >= exp.snapshot_every_s:
                 with interrupts.held() as late:
                     snapshot(state)
                 if late.signum is not None:
@@ -578,7 +579,7 @@ def _run(exp: ExperimentConfig, env, log: Callable[[str], None], folder: RunFold
             save_checkpoint(out / "checkpoint.msgpack", c, params, runs, trainer.input_dim,
                             env.num_actions, extra={"iterations_done": done_iterations,
                                                     "status": status}, stamp=stamp)
-            if snapshot_at[0] != done_iterations:
+            if snapshot_iteration != done_iterations:
                 snapshot(state)
         pending_eval = exp.evaluation is not None and finished and signum != signal.SIGTERM
         write_json(out / "run.json", {

@@ -74,6 +74,12 @@ def write_json(path: Path, data: Any) -> Path:
     return atomic_write(Path(path), json.dumps(data, indent=2, default=_json_default) + "\n")
 
 
+def as_json(value: Any) -> Any:
+    """`value` as it reads back from a JSON file (tuples as lists, numpy as Python), so that
+    settings in memory compare with those a file holds."""
+    return json.loads(json.dumps(value, default=_json_default))
+
+
 def _json_default(value):
     if isinstance(value, np.generic):
         return value.item()
@@ -245,5 +251,5 @@ def check_same_run(folder: Path, names: tuple[str, ...]) -> dict[str, Any]:
     return contents
 
 
-__all__ = ["RUN_FILES", "RunFolder", "RunFolderError", "atomic_write", "check_same_run",
+__all__ = ["RUN_FILES", "RunFolder", "RunFolderError", "as_json", "atomic_write", "check_same_run",
            "claimed", "code_digest", "read_json", "write_json"]
