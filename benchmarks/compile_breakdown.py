@@ -36,7 +36,7 @@ import jax
 from benchmarks.env_throughput import make_layout_rollout
 from benchmarks.profile_substep import function_scopes, scoped
 from jaxmerge import dynamics
-from jaxmerge.multi_agent import MultiAgentMerge
+from jaxmerge.env import MultiAgentMerge
 
 STEP_FUNCTIONS = {dynamics: ("apply_meta_actions", "decide", "substep_with_trigonometry",
                              "policy_step"),

@@ -14,7 +14,7 @@ run in this one process, alternating, so their ratio holds on a noisy machine:
     python -m benchmarks.env_throughput --layouts-only  # the layouts -> layout_throughput.json
 
 `--layouts` (with `--layouts-only`, nothing else) adds the multi-agent layouts
-(`jaxmerge.layout.LAYOUTS`, `jaxmerge.multi_agent.MultiAgentMerge`): per layout at
+(`jaxmerge.layout.LAYOUTS`, `jaxmerge.env.MultiAgentMerge`): per layout at
 `--layout-n-envs`, compile time, env steps/s, agent steps/s (env steps x receivers) and
 vehicle sub-steps/s (env steps x 15 x vehicles), against `IntentMerge` in the same process
 (alternating), and the highway-env multi-agent reference's env steps/s.
@@ -218,8 +218,8 @@ def time_envpool(n_envs: int, steps: int, threads: int) -> dict | None:
 def make_layout_rollout(layout_name: str, n_envs: int, steps: int):
     """`random_action_rollout` of a layout's `MultiAgentMerge` (one action per receiver), the
     sum of the rewards."""
+    from jaxmerge.env import MultiAgentMerge
     from jaxmerge.layout import LAYOUTS
-    from jaxmerge.multi_agent import MultiAgentMerge
 
     env = MultiAgentMerge(LAYOUTS[layout_name])
     return random_action_rollout(env, (env.num_agents,), n_envs, steps)
@@ -257,7 +257,7 @@ def time_layouts(names, n_envs: int, steps: int, repeats: int, reference_steps: 
     times (IntentMerge, each layout, ...), so that a change of the machine's speed during the
     benchmark falls on all of them and the ratios between layouts hold."""
     from jaxmerge.layout import LAYOUTS
-    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+    from jaxmerge.reference import MultiAgentMergeEnv
 
     load_before = os.getloadavg()[0]
     rollouts = {None: make_jax_rollout(n_envs, steps)}

@@ -105,10 +105,10 @@ except ImportError as error:  # the optional `ippo-peer` extra
                       f"pip install -e '.[ippo-peer]' ({error})") from error
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.jaxmarl_env import MergeMARL
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import sender_cases
-from jaxmerge.multi_agent import MultiAgentMerge
 from jaxmerge.state import EnvParams
 from train.agents.mapqn.evaluate import EVAL_SEED, evaluate_runs
 from train.agents.mapqn.losses import greedy_actions
@@ -155,7 +155,7 @@ class JaxMARLMerge(MultiAgentEnv):
         return {a: o.reshape(self.obs_dim) for a, o in obs.items()}
 
     def reset(self, key):
-        """({agent: (V * F,) float32}, `MultiAgentState`): a training start."""
+        """({agent: (V * F,) float32}, `EnvState`): a training start."""
         obs, state = self.marl.reset(key)
         return self._flat(obs), state
 

@@ -28,8 +28,8 @@ import numpy as np  # noqa: E402
 
 from benchmarks.env_throughput import random_action_rollout  # noqa: E402
 from jaxmerge import IntentMerge  # noqa: E402
+from jaxmerge.env import MultiAgentMerge  # noqa: E402
 from jaxmerge.layout import LAYOUTS  # noqa: E402
-from jaxmerge.multi_agent import MultiAgentMerge  # noqa: E402
 
 
 def rollout_fingerprint(env, action_shape: tuple[int, ...], n_envs: int, steps: int) -> str:

@@ -1,13 +1,16 @@
 """jaxmerge: intent-aware highway merging, on highway-env and as pure JAX functions.
 
 - `jaxmerge.scenario`: the scenario's constants and the `Scenario` value.
-- `jaxmerge.reference`: `IntentMergeEnv`, the scenario on highway-env (the reference).
-- `jaxmerge.IntentMerge`: the same scenario as jittable, vmappable JAX functions.
+- `jaxmerge.layout`: a scenario as data (`Layout`: receivers, senders, humans); the paper's
+  and the shipped ones.
+- `jaxmerge.reference`: a layout on highway-env (the reference); `IntentMergeEnv` the paper's.
+- `jaxmerge.env`: the same as jittable, vmappable JAX functions (`MultiAgentMerge`);
+  `jaxmerge.IntentMerge` its paper's single-receiver view.
 
 Importing the package registers the gymnasium ids ``jaxmerge/IntentMerge-highway-v0`` (the
 reference) and ``jaxmerge/IntentMerge-v0`` (the JAX simulator, `jaxmerge.gym_adapter`), and
 ``jaxmerge/MultiAgentMerge-highway-v0`` (a `jaxmerge.layout.Layout` on highway-env with its
-multi-agent types, `jaxmerge.multi_agent_reference`; docs/layouts.md).
+multi-agent types, `jaxmerge.reference.MultiAgentMergeEnv`; docs/layouts.md).
 The JAX parts are imported lazily, so using only the reference does not import JAX.
 """
 
@@ -21,7 +24,7 @@ gymnasium.register(
 )
 gymnasium.register(
     id="jaxmerge/MultiAgentMerge-highway-v0",
-    entry_point="jaxmerge.multi_agent_reference:MultiAgentMergeEnv",
+    entry_point="jaxmerge.reference:MultiAgentMergeEnv",
 )
 gymnasium.register(id="jaxmerge/IntentMerge-v0",
                    entry_point="jaxmerge.gym_adapter:IntentMergeGymEnv",

@@ -14,7 +14,7 @@ order is computed for all vehicles at once.
 The vehicle count is static: a `Fleet` says how many meta-action (`MDPVehicle`) slots lead
 the list, each with its target speeds, and how many humans follow them. Every function takes
 it as a static argument, the paper's six vehicles (`PAPER_FLEET`) by default; the loops over
-vehicles unroll over its counts (`jaxmerge.multi_agent` runs other layouts through them).
+vehicles unroll over its counts (`jaxmerge.env` runs other layouts through them).
 
 Written for one environment (batch with `jax.vmap`).
 """

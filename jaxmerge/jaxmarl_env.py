@@ -31,10 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import EnvState, MultiAgentMerge
 from jaxmerge.inputs import check_actions as check_action_array
 from jaxmerge.inputs import check_flag
 from jaxmerge.layout import Layout, layout_named
-from jaxmerge.multi_agent import MultiAgentMerge, MultiAgentState
 from jaxmerge.state import EnvParams
 
 
@@ -82,7 +82,7 @@ class MergeMARL:
     def _named(self, values) -> dict:
         return {a: values[i] for i, a in enumerate(self.agents)}
 
-    def reset(self, key) -> tuple[dict, MultiAgentState]:
+    def reset(self, key) -> tuple[dict, EnvState]:
         obs, state = self.env.reset(key, self.params)
         return self._named(obs), state
 
@@ -110,7 +110,7 @@ class MergeMARL:
                 raise ValueError(f"actions[{agent!r}] must be integer meta-actions 0..4, got "
                                  f"{'no number' if dtype is None else dtype}")
 
-    def step_env(self, key, state: MultiAgentState, actions: dict):
+    def step_env(self, key, state: EnvState, actions: dict):
         """One policy step without reset: (obs, state, rewards, dones, infos).
 
         `actions`: {agent: int meta-action 0..4}, unchecked (`check_actions`, module
@@ -123,7 +123,7 @@ class MergeMARL:
         dones["__all__"] = info["episode_terminated"] | info["episode_truncated"]
         return self._named(obs), state, self._named(reward), dones, info
 
-    def step(self, key, state: MultiAgentState, actions: dict):
+    def step(self, key, state: EnvState, actions: dict):
         """`step_env`, then a new episode where ``dones["__all__"]`` (JaxMARL's auto-reset).
         Jittable and vmappable; `actions` are unchecked (`check_actions`)."""
         key, reset_key = jax.random.split(key)
@@ -134,6 +134,6 @@ class MergeMARL:
         obs = jax.tree.map(lambda a, b: jnp.where(done, a, b), reset_obs, obs)
         return obs, state, rewards, dones, infos
 
-    def get_avail_actions(self, state: MultiAgentState) -> dict:
+    def get_avail_actions(self, state: EnvState) -> dict:
         """{agent: (5,) bool}: highway-env's `get_available_actions` per receiver."""
         return self._named(self.env.avail_actions(state))

@@ -8,8 +8,8 @@ intent and trigger are fixed or drawn per episode, as the paper draws them: the 
 uniformly over its allowed intents, then (for a non-IDLE intent) the trigger uniformly over
 `scenario.TRIGGERS[intent]`, unless fixed.
 
-Both simulators build their episodes from it: the JAX `jaxmerge.multi_agent.MultiAgentMerge`
-and the highway-env reference `jaxmerge.multi_agent_reference.MultiAgentMergeEnv`. Vehicle
+Both simulators build their episodes from it: the JAX `jaxmerge.env.MultiAgentMerge`
+and the highway-env reference `jaxmerge.reference.MultiAgentMergeEnv`. Vehicle
 slots follow `road.vehicles` order: receivers 0..K-1, senders K..K+M-1, humans after them. On
 the paper's layout (`PAPER`) that is slot 0 AV 1, slot 1 AV 2, slots 2-5 the humans, the order
 of `scenario.py`. How to write one: docs/layouts.md.
@@ -34,6 +34,7 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from jaxmerge.kinematics import MAX_SPEED, VEHICLE_LENGTH, VEHICLE_WIDTH
+from jaxmerge.observation import OBS_FEATURES, OBSERVATIONS, paper_dim
 
 ROAD_END_X = sum(sc.SECTION_ENDS)  # m: x where the highway's last section c-d ends (460 m)
 DEFAULT_OBSERVED_VEHICLES = 5  # highway-env Kinematics' `vehicles_count` default (ego included)
@@ -203,6 +204,10 @@ class Layout:
         observed_vehicles: rows of each receiver's Kinematics observation (itself included),
             1..MAX_VEHICLES + 1 (a row per object: the vehicles and the obstacle; rows beyond
             the objects are zeros).
+        observation: what each receiver observes (`observation.OBSERVATIONS`): "kinematics"
+            (highway-env's Kinematics rows with the intent columns, `observed_vehicles` rows)
+            or "paper" (the paper's fixed-slot vector; one receiver only, as it has no row
+            saying which vehicle is the observer).
 
     Every field is checked at construction: a bad one is a one-line ValueError naming it, the
     value and the rule.
@@ -215,6 +220,7 @@ class Layout:
     receiver_target_speeds: tuple[float, ...] = sc.AV1_TARGET_SPEEDS
     sender_target_speeds: tuple[float, ...] = sc.AV2_TARGET_SPEEDS
     observed_vehicles: int = DEFAULT_OBSERVED_VEHICLES
+    observation: str = "kinematics"
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.isprintable() or not self.name:
@@ -258,6 +264,12 @@ class Layout:
             raise ValueError(f"observed_vehicles must be an int in 1..{MAX_VEHICLES + 1} (a row "
                              f"per object at most), got {self.observed_vehicles!r}")
         object.__setattr__(self, "observed_vehicles", rows)
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}, got "
+                             f"{self.observation!r}")
+        if self.observation == "paper" and self.num_receivers != 1:
+            raise ValueError(f"observation 'paper' is for one receiver (its fixed slots do not "
+                             f"say which vehicle observes), got {self.num_receivers}")
         self._check_starts()
         self._check_triggers()
 
@@ -340,6 +352,14 @@ class Layout:
     @property
     def sender_slots(self) -> np.ndarray:
         return np.arange(self.num_receivers, self.num_controlled)
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        """One receiver's observation shape: (observed_vehicles, 10) for "kinematics",
+        (4 N + 5 M,) for "paper"."""
+        if self.observation == "paper":
+            return (paper_dim(self.num_vehicles, self.num_senders),)
+        return (self.observed_vehicles, OBS_FEATURES)
 
     @property
     def target_speeds(self) -> tuple[tuple[float, ...], ...]:
@@ -433,6 +453,10 @@ PAPER = Layout(
     humans=tuple(Start(lane, s, v, sc.HUMAN_S_JITTER, sc.HUMAN_SPEED_JITTER)
                  for lane, s, v in sc.HUMAN_STARTS),
 )
+# The paper's layout as `IntentMerge` and `IntentMergeEnv` present it: its one receiver observes
+# the paper's fixed-slot vector (`observation.observe`). Not in `LAYOUTS`: the layout commands
+# run `PAPER` with Kinematics rows like every layout.
+PAPER_SINGLE = dataclasses.replace(PAPER, observation="paper")
 
 # Two receivers on the ramp (the paper's AV 1 and one 30 m behind it), two senders: the paper's
 # AV 2, and a second one in lane 0 where the paper's first human starts (s = 70 m, 40 m ahead

@@ -23,9 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import Layout
 from jaxmerge.layout_planning import LayoutPlanner
-from jaxmerge.multi_agent import MultiAgentMerge
 
 HOLD_ACTION = sc.ACTION_ID["SLOWER"]
 

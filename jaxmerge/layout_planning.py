@@ -15,7 +15,7 @@ receivers may take: the actions `avail_actions` allows each active receiver (IDL
 inactive one, as the evaluator drives it), `5^K` joint actions at most, or those in which at
 most `movers` receivers act (the others IDLE, holding their targets). The children are ranked
 by the team return so far, the sum over receivers of each receiver's rewards while active
-(`multi_agent.count_step`, the evaluator's own count), and the best `width` kept. A crash is
+(`env.count_step`, the evaluator's own count), and the best `width` kept. A crash is
 not forbidden: it costs its reward already and ends the episode; each plan reports its crash
 flags. An ended episode is frozen (its state kept, no further reward, its one child the all-
 IDLE action), so it keeps its place in the beam. Children that repeat a better child's state
@@ -53,8 +53,8 @@ import numpy as np
 from flax import struct
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import EnvState, MultiAgentMerge, count_step, receiver_totals
 from jaxmerge.layout import LAYOUTS, Layout
-from jaxmerge.multi_agent import MultiAgentMerge, MultiAgentState, count_step, receiver_totals
 
 IDLE = sc.ACTION_ID["IDLE"]
 NUM_ACTIONS = len(sc.ACTIONS)
@@ -95,7 +95,7 @@ class Beam:
         actions: (W, T, K) int8, the joint actions applied; -1 after the episode's end.
     """
 
-    state: MultiAgentState
+    state: EnvState
     active: jax.Array
     totals: dict
     score: jax.Array
@@ -169,7 +169,7 @@ class LayoutPlanner:
         """Env transitions per start and policy step: width x joint actions."""
         return self.width * len(self.joint)
 
-    def start_states(self, intents, triggers, keys=None) -> MultiAgentState:
+    def start_states(self, intents, triggers, keys=None) -> EnvState:
         """The starts searched, leaves (B, ...): per case (`intents`, `triggers`: (C, M) ids
         and x (m), inf for IDLE) its nominal start (`keys` None; B = C), or its jittered start
         from each of `keys` (S,) (`MultiAgentMerge.jittered_start`; B = C x S, case-major)."""
@@ -184,7 +184,7 @@ class LayoutPlanner:
         start = jax.vmap(self.env.jittered_start, in_axes=(0, 0, 0, None))
         return start(keys, intents, triggers, params)[1]
 
-    def _root(self, state: MultiAgentState) -> Beam:
+    def _root(self, state: EnvState) -> Beam:
         """One start's beam before the first step: the start in node 0, the others empty."""
         w, k = self.width, self.layout.num_receivers
         totals = receiver_totals(k, self.layout.num_vehicles)
@@ -235,7 +235,7 @@ class LayoutPlanner:
         return Beam(state=jax.tree.map(take, states), active=take(active),
                     totals=jax.tree.map(take, totals), score=score, actions=actions)
 
-    def _fingerprint(self, state: MultiAgentState, active):
+    def _fingerprint(self, state: EnvState, active):
         """() a number that states alike share: the receivers' x, y and speed rounded to
         `resolution`, their lanes, targets, crash and merge flags, and which are active,
         under a fixed random projection (with `resolution` None, every field of the state
@@ -255,7 +255,7 @@ class LayoutPlanner:
         weights = jax.random.normal(jax.random.key(0), fields.shape, dtype)
         return jnp.sum(fields * weights)
 
-    def search(self, states: MultiAgentState) -> Plans:
+    def search(self, states: EnvState) -> Plans:
         """The plans of B starts (`start_states`' leaves (B, ...)), `MAX_EPISODE_STEPS`
         policy steps each."""
         beam = jax.jit(jax.vmap(self._root))(states)

@@ -8,7 +8,7 @@
         obs, rewards, terminations, truncations, infos = env.step(actions)
 
 Agents are the receivers, named ``receiver_0``...; observations are each receiver's (V, 10)
-float32 Kinematics rows with the intent columns (`multi_agent`), actions highway-env's five
+float32 Kinematics rows with the intent columns (`jaxmerge.observation`), actions highway-env's five
 meta-actions. ``infos[agent]["action_mask"]`` (int8, 1 = available) is
 `MultiAgentMerge.avail_actions`; an unavailable action is still applied (highway-env's rule).
 A receiver leaves `agents` at the step it is terminal (crashed or past x = 370 m) or the
@@ -33,9 +33,9 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.inputs import check_actions, check_flag, check_seed
 from jaxmerge.layout import Layout, layout_named
-from jaxmerge.multi_agent import MultiAgentMerge
 from jaxmerge.state import EnvParams
 
 

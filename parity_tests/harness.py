@@ -590,7 +590,7 @@ def reference_substeps(env: IntentMergeEnv, action: int) -> list[tr.Snapshot]:
     sender_action = env.sender_action()
     if sender_action != A["IDLE"]:
         env.sender.act(sc.ACTIONS[sender_action])
-        env.sender_fired = True
+        env.sender_fired[0] = True
     dt = 1 / env.config["simulation_frequency"]
     snaps = []
     for frame in range(sc.SUBSTEPS):

@@ -49,7 +49,7 @@ def _mask(available: Sequence[int]) -> np.ndarray:
 
 def run_reference(spec: Spec) -> dict:
     """The reference episode: its `Episode`, actions (T, K) and per-step records."""
-    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+    from jaxmerge.reference import MultiAgentMergeEnv
 
     layout = LAYOUTS[spec.layout]
     rng = np.random.default_rng(spec.seed)
@@ -100,7 +100,7 @@ def jax_replay(layout_name: str, runs: Sequence[tuple[Episode, np.ndarray]]) -> 
     import jax
     import jax.numpy as jnp
 
-    from jaxmerge.multi_agent import MultiAgentMerge
+    from jaxmerge.env import MultiAgentMerge
 
     env = MultiAgentMerge(LAYOUTS[layout_name])
     transition = jax.jit(env.transition)
@@ -165,9 +165,8 @@ def paper_equality(n: int, seed: int) -> dict[str, bool]:
     import jax
     import jax.numpy as jnp
 
-    from jaxmerge.env import IntentMerge
+    from jaxmerge.env import IntentMerge, MultiAgentMerge
     from jaxmerge.layout import PAPER
-    from jaxmerge.multi_agent import MultiAgentMerge
 
     single, multi = IntentMerge(), MultiAgentMerge(PAPER)
     params = single.default_params

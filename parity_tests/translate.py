@@ -22,8 +22,8 @@ Fields (vehicle fields are (6,) or (6, 2), in `road.vehicles` slot order):
 | has_impact | (6,) | bool | `v.impact is not None` | discrete |
 | episode_return | () | reward | the sum of the episode's rewards (the caller's) | continuous |
 | sender_return | () | reward | the sum of AV 2's rewards (the caller's) | continuous |
-| sender_fired, merged | () | bool | `env.sender_fired`, `env.merged` | discrete |
-| step_count, merge_step | () | policy steps | `env.policy_steps`, `env.merge_step` | discrete |
+| sender_fired, merged | () | bool | `env.sender_fired[0]`, `env.merged[0]` | discrete |
+| step_count, merge_step | () | policy steps | `env.policy_steps`, `env.merge_step[0]` | discrete |
 | intent, trigger_x, sharing | () | id, m, bool | `env.scenario` | constant |
 """
 
@@ -83,10 +83,10 @@ def snapshot_reference(env: IntentMergeEnv, episode_return: float = 0.0,
         "has_impact": np.array([v.impact is not None for v in vehicles]),
         "episode_return": np.asarray(episode_return, dtype=np.float64),
         "sender_return": np.asarray(sender_return, dtype=np.float64),
-        "sender_fired": np.asarray(bool(env.sender_fired)),
-        "merged": np.asarray(bool(env.merged)),
+        "sender_fired": np.asarray(bool(env.sender_fired[0])),
+        "merged": np.asarray(bool(env.merged[0])),
         "step_count": np.asarray(env.policy_steps, dtype=np.int32),
-        "merge_step": np.asarray(env.merge_step, dtype=np.int32),
+        "merge_step": np.asarray(env.merge_step[0], dtype=np.int32),
         "intent": np.asarray(sc.INTENT_ID[env.scenario.intent], dtype=np.int32),
         "trigger_x": np.asarray(env.scenario.trigger_x, dtype=np.float64),
         "sharing": np.asarray(bool(env.scenario.sharing)),

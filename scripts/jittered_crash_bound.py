@@ -28,10 +28,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import case_arrays
 from jaxmerge.layout_planning import LayoutPlanner, movers_arg
-from jaxmerge.multi_agent import MultiAgentMerge
 from train.agents.mapqn.evaluate import MultiAgentEvaluator
 from train.agents.mapqn.train import Trainer
 from train.batched import stack_trees

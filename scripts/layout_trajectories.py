@@ -26,9 +26,9 @@ import jax
 import numpy as np
 
 from jaxmerge import render
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import case_label, sender_cases
-from jaxmerge.multi_agent import MultiAgentMerge
 from train.agents.mapqn.evaluate import greedy_episode, layout_cases
 from train.agents.mapqn.train import Trainer
 from train.checkpoint import load_checkpoint

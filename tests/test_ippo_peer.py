@@ -19,8 +19,8 @@ distrax = pytest.importorskip("distrax")
 
 from benchmarks import ippo_peer  # noqa: E402  (needs jaxmarl)
 from jaxmerge import scenario as sc  # noqa: E402
+from jaxmerge.env import MultiAgentMerge  # noqa: E402
 from jaxmerge.layout import LAYOUTS  # noqa: E402
-from jaxmerge.multi_agent import MultiAgentMerge  # noqa: E402
 
 LAYOUT = "two_by_two"
 

@@ -286,7 +286,7 @@ def test_policy_sees_in_highway_env_what_it_sees_in_jax(tiny, tiny_evaluation):
     observation as the policy takes it (`policy_inputs`) is the JAX env's from the same
     start, intent columns included, within 1e-6 (float32 rounding: 1.2e-7 measured), and
     its action masks are the JAX env's."""
-    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+    from jaxmerge.reference import MultiAgentMergeEnv
 
     trainer = tiny[0]
     evaluator, env = tiny_evaluation[0], trainer.env

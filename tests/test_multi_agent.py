@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.multi_agent import OBS_FEATURES, MultiAgentMerge
+from jaxmerge.observation import OBS_FEATURES
 
 ENV = MultiAgentMerge(LAYOUTS["two_by_two"])
 K, M, V = 2, 2, ENV.layout.observed_vehicles

@@ -30,7 +30,7 @@ def test_gymnasium_id_and_multi_agent_wrapper():
 
 
 def test_episode_option_and_the_senders_rule():
-    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+    from jaxmerge.reference import MultiAgentMergeEnv
 
     layout = LAYOUTS["two_by_two"]
     episode = layout.nominal(("LANE_LEFT", "FASTER"), (220.0, 190.0), sharing=True)

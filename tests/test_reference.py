@@ -112,17 +112,17 @@ def merge_situation(env: IntentMergeEnv, with_rear: bool = True) -> None:
 def test_merge_with_known_gaps_and_speeds():
     env = fresh_env()
     merge_situation(env)
-    terms, info = env._reward_terms()
+    terms, info = env.receiver_terms(0)
     assert terms == pytest.approx({
         "speed": 0.1375, "right_lane": 0.1, "collision": 0.0, "quick_merge": 0.25,
         "front_gap": -0.2554128118829953, "rear_gap": -0.16823611831060645,
         "merge_speed": -0.16666666666666666}, abs=1e-12)
     assert info == pytest.approx({"front_gap": 18.0, "rear_gap": 24.0, "front_speed": 30.0,
                                   "rear_speed": 28.0, "speed_at_merge": 25.0}, abs=1e-12)
-    assert env.merged and env.merge_step == 8
+    assert env.merged[0] and env.merge_step[0] == 8
     # The merge is paid once: the same situation a step later earns no merge term.
     env.policy_steps = 9
-    terms, info = env._reward_terms()
+    terms, info = env.receiver_terms(0)
     assert terms["quick_merge"] == terms["front_gap"] == terms["rear_gap"] == 0.0
     assert terms["merge_speed"] == 0.0 and info["front_gap"] is None
 
@@ -130,7 +130,7 @@ def test_merge_with_known_gaps_and_speeds():
 def test_merge_with_no_rear_vehicle():
     env = fresh_env()
     merge_situation(env, with_rear=False)
-    terms, info = env._reward_terms()
+    terms, info = env.receiver_terms(0)
     assert terms["rear_gap"] == 0.0
     assert terms["front_gap"] == pytest.approx(-0.2554128118829953, abs=1e-12)
     assert terms["quick_merge"] == pytest.approx(0.25, abs=1e-12)
@@ -145,7 +145,7 @@ def test_merge_sees_a_leader_across_a_segment_boundary():
     place(env, 0, ("b", "c", 1), 70.0, 30.0)
     place(env, 1, ("c", "d", 1), 10.0, 30.0)
     env.policy_steps = 5
-    terms, info = env._reward_terms()
+    terms, info = env.receiver_terms(0)
     assert info["front_gap"] == pytest.approx(20.0, abs=1e-12)
     assert terms["front_gap"] == pytest.approx(0.5 * math.log(20.0 / 36.0), abs=1e-12)
     assert terms["merge_speed"] == 0.0 and terms["quick_merge"] == pytest.approx(0.4)
@@ -182,7 +182,7 @@ def test_lane_term_before_and_after_the_merge():
     ]
     for lane, s, right_lane, merge_now in expected:
         place(env, 0, lane, s, 25.0)
-        terms, _ = env._reward_terms()
+        terms, _ = env.receiver_terms(0)
         assert terms["right_lane"] == right_lane, lane
         assert (terms["quick_merge"] != 0.0) == merge_now, lane
 
@@ -195,7 +195,7 @@ def test_one_merge_reward_per_episode():
     for step in range(1, sc.MAX_EPISODE_STEPS + 1):
         x = env.vehicle.position[0]
         in_zone = sc.MERGE_ZONE[0] <= x and env.vehicle.lane_index == ("b", "c", 2)
-        action = A["LANE_LEFT"] if in_zone and not merge_steps and not env.merged else plan.get(
+        action = A["LANE_LEFT"] if in_zone and not merge_steps and not env.merged[0] else plan.get(
             step, A["IDLE"])
         _, reward, terminated, truncated, info = env.step(action)
         assert reward == pytest.approx(sum(info["rewards"].values()), abs=1e-12)

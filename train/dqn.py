@@ -13,7 +13,7 @@ Every run (a seed in a scenario) is trained by the same jitted, vmapped scan (th
 
 `--layout` other than `paper` (the default: the paper's single receiver) trains a layout's
 receivers with the multi-agent PQN (`train.agents.mapqn`, its `mapqn` preset, `--mixer`) on
-`jaxmerge.multi_agent.MultiAgentMerge`; its eval.json is `train.agents.mapqn.evaluate.
+`jaxmerge.env.MultiAgentMerge`; its eval.json is `train.agents.mapqn.evaluate.
 evaluate_runs`' (greedy episodes per senders' case, `--eval-starts` jittered starts each,
 who crashed), with the same policies replayed in highway-env's multi-agent reference for
 each scenario's first `--reference-seeds` seeds (default 2) from each case's nominal start
@@ -392,7 +392,7 @@ def run_layout(experiment: ExperimentConfig, layout: str, num_starts: int | None
     its highway-env replay's settings, `reference_settings`). Returns (the
     `ExperimentResult`, the evaluation dict or None: nothing trained, or the evaluation
     interrupted by Ctrl-C)."""
-    from jaxmerge.multi_agent import MultiAgentMerge
+    from jaxmerge.env import MultiAgentMerge
 
     result = run_experiment(experiment, env=MultiAgentMerge(LAYOUTS[layout]), log=log,
                             existing=existing)
@@ -429,7 +429,7 @@ def evaluate_trained(experiment: ExperimentConfig, layout: str, result, num_star
     """Evaluate a layout's trained runs (`run_layout`'s, or `trained_runs`' of a folder
     trained before) with `evaluate_multi_agent`; Ctrl-C keeps the checkpoint and metrics.
     Returns (`result`, its eval_s timed; the evaluation dict, or None if interrupted)."""
-    from jaxmerge.multi_agent import MultiAgentMerge
+    from jaxmerge.env import MultiAgentMerge
 
     start = time.perf_counter()
     evaluation = None

@@ -35,10 +35,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.layout_feasibility import case_arrays, case_label, sender_cases
 from jaxmerge.layout_planning import LayoutPlanner, movers_arg
-from jaxmerge.multi_agent import MultiAgentMerge
 from train.agents.mapqn.evaluate import greedy_episode
 from train.run_folder import atomic_write
 
@@ -84,7 +84,7 @@ def replay_plans(env: MultiAgentMerge, states, actions: np.ndarray) -> dict[str,
 def reference_replay(layout, case, actions: np.ndarray) -> dict[str, Any]:
     """One plan (T, K) replayed in highway-env's multi-agent reference from the case's
     nominal start (sharing on): `train.agents.mapqn.reference.replay`'s figures."""
-    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+    from jaxmerge.reference import MultiAgentMergeEnv
     from train.agents.mapqn.reference import replay
 
     env = MultiAgentMergeEnv(layout)

@@ -19,7 +19,7 @@ receiver preset: its env is `train.agents.intent_choice.env.IntentChoice`, its C
 
 And `mapqn/`: the multi-agent PQN for the layouts' K receivers (`MAPQNConfig`, algorithm
 "mapqn", a `PQNConfig` with the layout, the mixer and the agent id; its env is
-`jaxmerge.multi_agent.MultiAgentMerge`); its preset `mapqn` is in `MULTI_AGENT_PRESETS`, not
+`jaxmerge.env.MultiAgentMerge`); its preset `mapqn` is in `MULTI_AGENT_PRESETS`, not
 in `PRESETS` (the single-agent scenario's receivers); docs/multi_agent_learning.md.
 """
 

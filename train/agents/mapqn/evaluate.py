@@ -35,9 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import count_step, receiver_totals
 from jaxmerge.layout import Episode
 from jaxmerge.layout_feasibility import case_arrays, case_label, sender_cases
-from jaxmerge.multi_agent import count_step, receiver_totals
 
 EVAL_SEED = 20230
 PER_RECEIVER = ("return", "length", "crashed", "merged")

@@ -1,8 +1,8 @@
 """The multi-agent greedy policies replayed in highway-env, beside their JAX evaluation.
 
 The JAX evaluation (`evaluate.MultiAgentEvaluator`) plays each run's greedy policy in
-`jaxmerge.multi_agent.MultiAgentMerge`. Here the same policies act in highway-env's
-multi-agent reference, `jaxmerge.multi_agent_reference.MultiAgentMergeEnv` (highway-env
+`jaxmerge.env.MultiAgentMerge`. Here the same policies act in highway-env's
+multi-agent reference, `jaxmerge.reference.MultiAgentMergeEnv` (highway-env
 1.12's `MultiAgentAction` of `DiscreteMetaAction`s and `MultiAgentObservation` of Kinematics
 with the intent columns), from the same starts: each senders' case's nominal start
 (`Layout.nominal`) and, optionally, the first few of its jittered starts
@@ -117,7 +117,7 @@ def reference_episodes(trainer, params, episodes: Sequence[Sequence[Episode]],
     Returns `replay`'s figures stacked (R, E, ...) and "simulated_steps", the highway-env
     steps taken in all.
     """
-    from jaxmerge.multi_agent_reference import MultiAgentMergeEnv
+    from jaxmerge.reference import MultiAgentMergeEnv
 
     counts = {len(run_episodes) for run_episodes in episodes}
     if len(counts) > 1:

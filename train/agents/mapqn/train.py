@@ -1,6 +1,6 @@
 """The multi-agent PQN loop: PQN's (`train.agents.pqn.train`), with K receivers per env.
 
-One Q-network is shared by the K receivers of a layout (`jaxmerge.multi_agent.
+One Q-network is shared by the K receivers of a layout (`jaxmerge.env.
 MultiAgentMerge`): receiver k's input is its flattened observation (V * F features) and,
 with `agent_id`, a one-hot of k (K more). One iteration t, as PQN's:
 
@@ -32,8 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.multi_agent import MultiAgentMerge
 from train.agents.mapqn.config import MAPQNConfig
 from train.agents.mapqn.losses import greedy_actions, masked_max, mixed_loss, mixed_targets
 from train.agents.pqn import train as pqn_train
