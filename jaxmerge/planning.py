@@ -479,8 +479,8 @@ def _search_program(env: IntentMerge, config: SearchConfig, num_cases: int, num_
                                          tables.start_event[t][None, None, :, None],
                                          axis=-1)[..., 0]
             # The guides' lineages first (kept whatever their score), then the reserved ones.
-            priority = jnp.where(jnp.any(candidates["guided"], axis=-1), score + 2 * _RESERVED,
-                                 score)
+            guided = jnp.any(candidates["guided"], axis=-1)
+            priority = jnp.where(guided, score + 2 * _RESERVED, score)
             key = fingerprint(flat(candidates["states"])).reshape(score.shape)
             order = jnp.lexsort((-priority, served, key), axis=1)
             sorted_key = jnp.take_along_axis(key, order, axis=1)
@@ -492,6 +492,10 @@ def _search_program(env: IntentMerge, config: SearchConfig, num_cases: int, num_
             rows = jnp.arange(p)[:, None, None]
             columns = jnp.arange(c)[None, None, :]
             duplicate = jnp.zeros_like(repeated).at[rows, order, columns].set(repeated)
+            # A guide's lineage is never merged away: two guides that pass through one cell may
+            # part later, and the one dropped could have scored more (the promise that the
+            # policy found scores at least each guide's would fail).
+            duplicate = duplicate & ~guided
             score = jnp.where(duplicate, -jnp.inf, score)
             rank = jnp.where(duplicate, -jnp.inf, priority)
             if reserve:
@@ -709,6 +713,9 @@ class Planner:
             raise ValueError(f"guides must be (G, {num_cases}, {self.config.horizon}) or (G, "
                              f"{num_starts}, {num_cases}, {self.config.horizon}), got "
                              f"{guides.shape}")
+        if guides.shape[0] > self.config.width:
+            raise ValueError(f"{guides.shape[0]} guides: at most width={self.config.width} (each "
+                             "guide's lineage keeps a node of the beam)")
         if guides.size and guides.max() >= NUM_ACTIONS:
             raise ValueError(f"guides hold actions 0..{NUM_ACTIONS - 1} (or -1), got "
                              f"{guides.max()}")

@@ -130,6 +130,31 @@ def test_a_guide_is_kept_within_reach(planner, nominal_states):
         planner.search("none", nominal_states, guides=guide[:3][None])
 
 
+# Trained receivers' eval.json files (committed), whose nominal episodes guide the yardstick's
+# levels (`train.yardstick --guide-runs`).
+GUIDE_RUNS = ["main-job", "training", "paper/training", "pqn/table1-seeds-0-19/training",
+              "pqn/main-job-20seeds", "main-job-planner-20seeds", "fast/main-job"]
+
+
+def test_every_one_of_several_guides_is_kept_within_reach(planner, nominal_states):
+    # Five trained policies with sharing guide the "intent" level. Before guided lineages were
+    # exempt from the merging of states in one cell, two guides passing through one cell lost
+    # one of them, and the value fell below the best guide's (3.293 against 3.301).
+    from train.yardstick import run_guides
+
+    root = Path(__file__).parents[1] / "train/results"
+    guides = run_guides([root / name / "eval.json" for name in GUIDE_RUNS], "intent")[:5]
+    flat = planning.jax.tree.map(lambda x: x[0], nominal_states)
+    values = [np.asarray(planning.replay(planner.env, flat, guide)["return"]) @ planner.weights
+              for guide in guides]
+    result = planner.search("intent", nominal_states, guides=guides)
+    assert len(set(np.round(values, 6))) == 5  # five different policies
+    assert result.value[0] >= max(values) - 1e-6
+    with pytest.raises(ValueError, match="at most width"):
+        planning.Planner(config=planning.SearchConfig(width=4, reserve=0)).search(
+            "intent", nominal_states, guides=guides)
+
+
 def test_bad_input(planner, nominal_states):
     with pytest.raises(ValueError, match="unknown information level"):
         planner.search("trigger", nominal_states)
