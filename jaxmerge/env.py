@@ -222,9 +222,13 @@ class MultiAgentMerge:
         if allowed_intents is not None:
             allowed = own & jnp.asarray(allowed_intents)[choices]
             allowed = jnp.where(jnp.any(allowed, axis=-1, keepdims=True), allowed, own)
-            # Every own intent allowed: exactly the draw there is without a mask.
-            slot = jnp.where(jnp.all(allowed == own, axis=-1), slot, jax.random.categorical(
-                intent_key, jnp.where(allowed, 0.0, -jnp.inf), axis=-1))
+            # Every own intent allowed: exactly the draw there is without a mask. A `cond`, not
+            # a `where`: with `params` shared by a batch the masked draw is then not computed
+            # at every auto-reset (it cost a layout's rollout 10-15 % of its steps/s).
+            slot = jax.lax.cond(
+                jnp.all(allowed == own), lambda: slot, lambda: jnp.where(
+                    jnp.all(allowed == own, axis=-1), slot, jax.random.categorical(
+                        intent_key, jnp.where(allowed, 0.0, -jnp.inf), axis=-1)))
         intent = choices[rows, slot]
         trigger_index = jax.random.randint(trigger_key, (m,), 0,
                                            jnp.asarray(self._trigger_count)[rows, slot])
