@@ -108,7 +108,6 @@ from jaxmerge import scenario as sc
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.jaxmarl_env import MergeMARL
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import sender_cases
 from jaxmerge.state import EnvParams
 from train.agents.mapqn.evaluate import EVAL_SEED, evaluate_runs
 from train.agents.mapqn.losses import greedy_actions
@@ -523,7 +522,7 @@ def layout_figures(evaluation: dict[str, Any]) -> dict[str, Any]:
     groups (CIs over seeds, `train.stats`)."""
     from train.layout_results import layout_rows
 
-    _, groups, mean = layout_rows(evaluation, sender_cases(LAYOUTS[evaluation["layout"]]))
+    _, groups, mean = layout_rows(evaluation, LAYOUTS[evaluation["layout"]].cases)
     return {"aggregate": mean, "groups": groups}
 
 

@@ -427,12 +427,16 @@ _PER_AGENT_FIELDS = ("intent", "trigger_x", "sender_fired", "merged", "merge_ste
 _LAYOUT_ONLY_INFO = ("agents_terminated", "episode_terminated", "episode_truncated")
 
 
-def _as_layout_state(state: EnvState) -> EnvState:
+def as_layout_state(state: EnvState) -> EnvState:
+    """`IntentMerge`'s state (() per-receiver and per-sender fields) as the state of
+    `MultiAgentMerge(PAPER_SINGLE)` ((1,) fields); `as_single_state` undoes it."""
     return state.replace(**{name: getattr(state, name)[None] for name in _PER_AGENT_FIELDS})
 
 
-def _as_single_state(state: EnvState) -> EnvState:
-    return state.replace(**{name: getattr(state, name)[0] for name in _PER_AGENT_FIELDS})
+def as_single_state(state: EnvState) -> EnvState:
+    """A `MultiAgentMerge(PAPER_SINGLE)` state ((1,) fields; leading batch axes allowed) as
+    `IntentMerge`'s (() fields)."""
+    return state.replace(**{name: getattr(state, name)[..., 0] for name in _PER_AGENT_FIELDS})
 
 
 class IntentMerge:
@@ -456,7 +460,7 @@ class IntentMerge:
 
     @staticmethod
     def _single(obs, state):
-        return obs[0], _as_single_state(state)
+        return obs[0], as_single_state(state)
 
     # ------------------------------------------------------------------------------ resets
     def start(self, vehicles: VehicleState, intent, trigger_x, sharing):
@@ -489,12 +493,12 @@ class IntentMerge:
     # ------------------------------------------------------------------------------ step
     def observe(self, state: EnvState):
         """(29,) float32 observation (`jaxmerge.observation.observe`)."""
-        return self.env.observe(_as_layout_state(state))[0]
+        return self.env.observe(as_layout_state(state))[0]
 
     def sender_action(self, state: EnvState):
         """AV 2's action this policy step and whether it fires: the committed one at the
         first step with x >= trigger, IDLE otherwise."""
-        action, fire = self.env.sender_actions(_as_layout_state(state))
+        action, fire = self.env.sender_actions(as_layout_state(state))
         return action[0], fire[0]
 
     def transition(self, state: EnvState, action):
@@ -504,11 +508,11 @@ class IntentMerge:
         `info["sender_rewards"]` its terms, and `state.sender_return` their running sum;
         `info["crashed"]` and `info["av2_crashed"]` say whether AV 1 and AV 2 have crashed."""
         obs, state, reward, terminated, truncated, info = self.env.transition(
-            _as_layout_state(state), action)
+            as_layout_state(state), action)
         info = {name: value for name, value in info.items() if name not in _LAYOUT_ONLY_INFO}
         info["av2_crashed"] = info.pop("sender_crashed")
         info = jax.tree.map(lambda value: value[0], info)
-        return obs[0], _as_single_state(state), reward[0], terminated[0], truncated[0], info
+        return obs[0], as_single_state(state), reward[0], terminated[0], truncated[0], info
 
     def step(self, key, state: EnvState, action, params: EnvParams):
         """One policy step with auto-reset. Returns (obs, state, reward, terminated, truncated,

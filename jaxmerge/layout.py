@@ -27,6 +27,7 @@ Units: metres, seconds, m/s.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -46,6 +47,14 @@ DEFAULT_OBSERVED_VEHICLES = 5  # highway-env Kinematics' `vehicles_count` defaul
 # layout) 11 s, 24 22 s, 32 19-37 s, 48 174 s; 200 would compile for many minutes without a
 # message. 32, twice the largest shipped layout, stays within about 3x its compile time.
 MAX_VEHICLES = 32
+# One senders' case: per sender its (intent, trigger x in m), the trigger None for IDLE.
+Case = tuple[tuple[str, float | None], ...]
+
+
+def case_label(case: Case) -> str:
+    """'IDLE', 'LANE_LEFT@220', 'SLOWER@160+FASTER@190', ...: a case as written in tables."""
+    return "+".join(name if trigger is None else f"{name}@{trigger:g}"
+                    for name, trigger in case)
 
 
 def _number(name: str, value) -> float:
@@ -367,6 +376,41 @@ class Layout:
         return ((self.receiver_target_speeds,) * self.num_receivers
                 + (self.sender_target_speeds,) * self.num_senders)
 
+    # ----------------------------------------------------------------------------- cases
+    @property
+    def cases(self) -> tuple[Case, ...]:
+        """Every combination of the senders' (intent, trigger) cases, one tuple per combination
+        (one (intent, trigger) pair per sender; trigger None for IDLE), the first sender's
+        varying slowest. On `PAPER` the order of `scenario.CASES`."""
+        per_sender = [[(name, trigger) for name in sender.intents
+                       for trigger in (sender.triggers(name) or (None,))]
+                      for sender in self.senders]
+        return tuple(itertools.product(*per_sender))
+
+    def case_arrays(self, cases: Sequence[Case] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The cases (default `cases`) as arrays: (C, M) int32 intent ids and (C, M) trigger x
+        (m; inf for IDLE)."""
+        cases = self.cases if cases is None else tuple(cases)
+        m = self.num_senders
+        intents = np.array([[sc.INTENT_ID[name] for name, _ in case] for case in cases],
+                           np.int32).reshape(len(cases), m)
+        triggers = np.array([[sc.NO_TRIGGER if t is None else t for _, t in case]
+                             for case in cases]).reshape(len(cases), m)
+        return intents, triggers
+
+    def case_weights(self, cases: Sequence[Case] | None = None) -> np.ndarray:
+        """(C,) the probability `reset` gives each case (default `cases`), renormalised over
+        the cases given: per sender, its intent uniform over its own, then the trigger uniform
+        over the intent's; the senders independent. On `PAPER`: IDLE 1/4, every other case
+        1/12."""
+        cases = self.cases if cases is None else tuple(cases)
+        weights = np.array([np.prod([1.0 / len(sender.intents)
+                                     / max(len(sender.triggers(name)), 1)
+                                     for sender, (name, _) in zip(self.senders, case,
+                                                                  strict=True)])
+                            for case in cases])
+        return weights / weights.sum()
+
     # ----------------------------------------------------------------------------- episodes
     def nominal(self, intents: Sequence[str] | None = None,
                 triggers: Sequence[float | None] | None = None,
@@ -464,7 +508,7 @@ PAPER_SINGLE = dataclasses.replace(PAPER, observation="paper")
 # FASTER only: its SLOWER would slow lane 0 in front of AV 2's blind LANE_LEFT, and LANE_LEFT
 # from lane 0 does nothing. (With the second sender 120 m ahead of a human in lane 0, that
 # human's IDM settles below 30 m/s and AV 2's LANE_LEFT behind it rear-ends it in 12 % of
-# jittered starts: `layout_feasibility`.)
+# jittered starts: `planning.feasibility.sender_crash_rates`.)
 TWO_BY_TWO = Layout(
     name="two_by_two",
     receivers=(Start(*sc.AV1_START), Start("j-k-0", 15.0, 20.0)),

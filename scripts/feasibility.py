@@ -8,7 +8,7 @@
 
 Writes `<out>.json` (every figure), `<out>.md` (the tables of docs/scenario.md) and, with (b),
 `<out>.scores.json` (every plan's score in every case). The logic is in
-`jaxmerge.feasibility`, shared with `tests/test_feasibility.py`.
+`jaxmerge.planning.feasibility`, shared with `tests/test_feasibility.py`.
 
     python scripts/feasibility.py                      # 200 starts, 4 speed steps: ~30-60 min
     python scripts/feasibility.py --starts 20 --speed-steps 3 --out /tmp/feasibility  # quicker
@@ -25,8 +25,8 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from jaxmerge import feasibility as fz
 from jaxmerge import scenario as sc
+from jaxmerge.planning import feasibility as fz
 
 
 def _cases(desc: str):

@@ -7,7 +7,7 @@ Needs the folder's training/checkpoint.msgpack (written by `python -m train.repr
 greedy policies again on the evaluator's jittered starts (`train.agents.mapqn.evaluate.
 MultiAgentEvaluator`, the folder's eval.json's number of starts, the same keys), and for every start
 (case, start) on which some run's receiver crashed it plans that start with
-`jaxmerge.layout_planning`: the receivers' joint beam search with the senders' case known (the
+`jaxmerge.planning.joint`: the receivers' joint beam search with the senders' case known (the
 cooperative ceiling of docs/multi_agent_learning.md, "The planner's yardstick"). A crash on a
 start where no plan of the final beam merges every receiver crash-free is one no policy is
 shown to avoid; the others are the learner's own.
@@ -30,8 +30,7 @@ import numpy as np
 
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import case_arrays
-from jaxmerge.layout_planning import LayoutPlanner, movers_arg
+from jaxmerge.planning import LayoutPlanner, movers_arg
 from train.agents.mapqn.evaluate import MultiAgentEvaluator
 from train.agents.mapqn.train import Trainer
 from train.batched import stack_trees
@@ -59,7 +58,7 @@ def solvable(evaluator: MultiAgentEvaluator, pairs: np.ndarray, width: int,
     holds a plan that merges every receiver crash-free."""
     planner = LayoutPlanner(evaluator.trainer.env.layout, width, movers)
     env = planner.env
-    intents, triggers = case_arrays(env.layout)
+    intents, triggers = env.layout.case_arrays()
     start = jax.jit(jax.vmap(env.jittered_start, in_axes=(0, 0, 0, None)))
     states = start(evaluator.jittered_keys(pairs), intents[pairs[:, 0]],
                    triggers[pairs[:, 0]], env.default_params)[1]

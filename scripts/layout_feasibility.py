@@ -3,12 +3,12 @@
     python scripts/layout_feasibility.py [--starts 100] [--plans 512] [--width 32] [--out FILE]
     python scripts/layout_feasibility.py --parts planner --layouts dense   # keep the rest
 
-For each layout in `jaxmerge.layout.LAYOUTS` (`jaxmerge.layout_feasibility`):
+For each layout in `jaxmerge.layout.LAYOUTS` (`jaxmerge.planning.feasibility`):
 (a) per senders' case, the share of `--starts` jittered starts in which a sender crashes
     with the receivers held back (SLOWER at every step) over 20 policy steps;
 (b) per senders' case, from the nominal start, how many of `--plans` random joint receiver
     plans end with every receiver on the highway and none crashed;
-(c) per senders' case, from the nominal start, the joint plan of `jaxmerge.layout_planning`
+(c) per senders' case, from the nominal start, the joint plan of `jaxmerge.planning.joint`
     (`--width` nodes, at most `--movers` receivers acting per step: one by default, which
     searched wider beams better than every joint action at the same cost, docs/layouts.md):
     whether it merges every receiver crash-free, and its return per receiver.
@@ -26,8 +26,8 @@ import time
 from pathlib import Path
 
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import planned_merges, receivers_can_merge, sender_crash_rates
-from jaxmerge.layout_planning import movers_arg
+from jaxmerge.planning import movers_arg
+from jaxmerge.planning.feasibility import planned_merges, receivers_can_merge, sender_crash_rates
 
 PARTS = ("sender", "random", "planner")
 

@@ -27,8 +27,7 @@ import numpy as np
 
 from jaxmerge import render
 from jaxmerge.env import MultiAgentMerge
-from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import case_label, sender_cases
+from jaxmerge.layout import LAYOUTS, case_label
 from train.agents.mapqn.evaluate import greedy_episode, layout_cases
 from train.agents.mapqn.train import Trainer
 from train.checkpoint import load_checkpoint
@@ -108,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _case(layout, label: str):
     """The (intent, trigger) of each sender in the case named `label`."""
-    return next(case for case in sender_cases(layout) if case_label(case) == label)
+    return next(case for case in layout.cases if case_label(case) == label)
 
 
 if __name__ == "__main__":

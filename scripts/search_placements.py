@@ -49,8 +49,8 @@ import time
 
 import numpy as np
 
-from jaxmerge import feasibility as fz
 from jaxmerge import scenario as sc
+from jaxmerge.planning import feasibility as fz
 
 SEARCH_CASES = (("IDLE", None), ("LANE_LEFT", 250.0), ("FASTER", 220.0), ("SLOWER", 190.0))
 CORNERS = ((0.0, 0.0), (-1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (1.0, -1.0))  # (ds, dv) / jitter

@@ -13,19 +13,22 @@ import numpy as np
 
 from jaxmerge import planning
 from jaxmerge import scenario as sc
+from jaxmerge.env import IntentMerge, MultiAgentMerge, as_single_state
+from jaxmerge.layout import PAPER_SINGLE
 from train import demonstrations as dm
 
 
 def test_recorded_episodes_match_the_replay():
-    env = planning.IntentMerge()
-    states = planning.start_states(env, planning.jittered_starts(1, seed=3), (0, 7))
+    env, layout_env = IntentMerge(), MultiAgentMerge(PAPER_SINGLE)
+    states = planning.start_states(layout_env, planning.jittered_starts(1, seed=3), (0, 7))
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), states)
     flat = flat.replace(sharing=jnp.array([True, False, True, False]))
     actions = np.full((4, sc.MAX_EPISODE_STEPS), sc.ACTION_ID["IDLE"], np.int32)
     actions[:, :2] = sc.ACTION_ID["FASTER"]
     actions[1, 8] = sc.ACTION_ID["LANE_LEFT"]
+    replayed = planning.replay(layout_env, flat, actions)
+    flat = as_single_state(flat)
     demos = dm.record(env, flat, actions)
-    replayed = planning.replay(env, flat, actions)
     np.testing.assert_allclose(np.asarray(demos.returns), np.asarray(replayed["return"]),
                                rtol=1e-6)
     lengths = np.asarray(demos.valid).sum(axis=1)

@@ -22,8 +22,8 @@ import math
 import numpy as np
 import pytest
 
-from jaxmerge import feasibility as fz
 from jaxmerge import scenario as sc
+from jaxmerge.planning import feasibility as fz
 
 SEED = 0  # scripts/feasibility.py's default: CI's starts are the first of the reported 200
 CI_STARTS = 5

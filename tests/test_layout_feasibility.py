@@ -6,12 +6,12 @@ Here one small layout, few starts and plans, so that the default run stays short
 from __future__ import annotations
 
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import receivers_can_merge, sender_cases, sender_crash_rates
+from jaxmerge.planning.feasibility import receivers_can_merge, sender_crash_rates
 
 
-def test_sender_cases_cover_every_combination():
+def test_layout_cases_cover_every_combination():
     layout = LAYOUTS["two_by_two"]
-    assert len(sender_cases(layout)) == 10 * 4  # the paper's ten x (IDLE + three FASTER)
+    assert len(layout.cases) == 10 * 4  # the paper's ten x (IDLE + three FASTER)
 
 
 def test_two_by_two_senders_never_crash_and_receivers_can_merge():

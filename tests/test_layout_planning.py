@@ -1,4 +1,4 @@
-"""The joint planner of a layout's receivers (`jaxmerge.layout_planning`): few cases, small
+"""The joint planner of a layout's receivers (`jaxmerge.planning.joint`): few cases, small
 widths, so that each test compiles and runs in well under a minute."""
 
 from __future__ import annotations
@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import case_arrays, receivers_can_merge, sender_cases
-from jaxmerge.layout_planning import LayoutPlanner, joint_actions, movers_arg
+from jaxmerge.planning import LayoutPlanner, joint_actions, movers_arg
+from jaxmerge.planning.feasibility import receivers_can_merge
 from train.layout_yardstick import reference_replay, replay_plans
 
 
 def plan(name: str, width: int, cases: int):
     planner = LayoutPlanner(LAYOUTS[name], width)
-    intents, triggers = case_arrays(LAYOUTS[name])
+    intents, triggers = LAYOUTS[name].case_arrays()
     states = planner.start_states(intents[:cases], triggers[:cases])
     return planner, states, planner.search(states)
 
@@ -22,7 +22,7 @@ def plan(name: str, width: int, cases: int):
 def test_joint_actions_count_the_movers():
     assert joint_actions(3).shape == (125, 3)
     one = joint_actions(6, movers=1)
-    assert one.shape == (1 + 4 * 6, 6) and np.all(one[0] == 1)  # all-IDLE first
+    assert one.shape == (1 + 4 * 6, 6) and np.all(joint_actions(1)[:, 0] == np.arange(5))
     assert np.all(np.sum(one != 1, axis=1) <= 1)
     assert movers_arg("all") is None and movers_arg("2") == 2
 
@@ -36,7 +36,7 @@ def test_plans_replay_exactly_in_the_evaluator_and_in_highway_env():
     np.testing.assert_array_equal(replayed["vehicle_crashed"], plans.vehicle_crashed)
     np.testing.assert_allclose(plans.return_per_receiver, plans.returns.sum(axis=1) / 2,
                                rtol=1e-6)
-    ref = reference_replay(LAYOUTS["two_by_two"], sender_cases(LAYOUTS["two_by_two"])[0],
+    ref = reference_replay(LAYOUTS["two_by_two"], LAYOUTS["two_by_two"].cases[0],
                            plans.actions[0])
     np.testing.assert_array_equal(ref["actions"], plans.actions[0])
     np.testing.assert_allclose(ref["return"], plans.returns[0], atol=1e-4)

@@ -9,7 +9,7 @@ level's setting, enough for the others), from the nominal start; the checks:
   partition holds on every searched node; replayed in the JAX env they give the search's
   returns exactly, and in highway-env within 1e-5;
 - the open-loop floor: from the nominal start the "case" values reach each case's best
-  open-loop plan (`jaxmerge.feasibility`'s 1377 plans, scored in highway-env: results/
+  open-loop plan (`jaxmerge.planning.feasibility`'s 1377 plans, scored in highway-env: results/
   feasibility.json) and "none"'s prior-weighted value the best single plan's; a guide's
   policy is kept within reach (the policy found scores at least the guide's).
 """
@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -50,7 +51,7 @@ def results(planner, nominal_states):
 
 
 def test_partitions(planner, nominal_states):
-    states = planning.jax.tree.map(lambda x: x[0], nominal_states)
+    states = jax.tree.map(lambda x: x[0], nominal_states)
     case = planning.information_partition(planner.env, states, "case")
     assert (case == np.arange(10)).all()
     intent = planning.information_partition(planner.env, states, "intent")
@@ -93,14 +94,14 @@ def test_policies_respect_the_information(results):
 
 
 def test_replays_give_the_searched_returns(planner, nominal_states, results):
-    flat = planning.jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), nominal_states)
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), nominal_states)
     for result in results.values():
         replayed = planning.replay(planner.env, flat, result.actions.reshape(-1, 20))
         np.testing.assert_array_equal(np.asarray(replayed["return"]), result.returns[0])
     # highway-env: the "intent" level's ten episodes (every case, the nominal start).
     result = results["intent"]
-    scenarios = planning.case_scenarios(sc.Scenario.nominal("IDLE"), CASES)
-    reference = planning.reference_replay(scenarios, result.actions[0])
+    episodes = planning.case_episodes(planner.layout, planning.jittered_starts(0)[0], CASES)
+    reference = planning.reference_replay(planner.layout, episodes, result.actions[0])
     np.testing.assert_allclose(reference["return"], result.returns[0], rtol=0,
                                atol=REFERENCE_TOLERANCE)
 
@@ -122,7 +123,7 @@ def test_a_guide_is_kept_within_reach(planner, nominal_states):
         name, step = word.split("@")
         plan[int(step) - 1] = sc.ACTION_ID[name]
     guide = np.broadcast_to(plan, (len(CASES), 20))
-    flat = planning.jax.tree.map(lambda x: x[0], nominal_states)
+    flat = jax.tree.map(lambda x: x[0], nominal_states)
     plan_returns = np.asarray(planning.replay(planner.env, flat, guide)["return"])
     result = planner.search("none", nominal_states, guides=guide[None])
     assert result.value[0] >= plan_returns @ result.weights - 1e-6
@@ -144,7 +145,7 @@ def test_every_one_of_several_guides_is_kept_within_reach(planner, nominal_state
 
     root = Path(__file__).parents[1] / "train/results"
     guides = run_guides([root / name / "eval.json" for name in GUIDE_RUNS], "intent")[:5]
-    flat = planning.jax.tree.map(lambda x: x[0], nominal_states)
+    flat = jax.tree.map(lambda x: x[0], nominal_states)
     values = [np.asarray(planning.replay(planner.env, flat, guide)["return"]) @ planner.weights
               for guide in guides]
     result = planner.search("intent", nominal_states, guides=guides)
@@ -197,9 +198,11 @@ def test_kept_levels_come_from_a_yardstick_of_the_same_starts(tmp_path):
     path = tmp_path / "yardstick.json"
     path.write_text(json.dumps({"starts": {"jittered": 3, "seed": 5}, "levels": {
         "case": {**stored, "checks": {"jax_max_abs_diff": 0.0}, "search_s": 1.5}}}))
-    kept = previous_levels(path, argparse.Namespace(starts=3, seed=5), ["case"])
+    kept = previous_levels(path, argparse.Namespace(starts=3, seed=5, layout="paper"), ["case"])
     result, checks, seconds = kept["case"]
     np.testing.assert_array_equal(result["returns"], [[1.0, 2.0]])
     assert checks == {"jax_max_abs_diff": 0.0} and seconds == 1.5
     with pytest.raises(ValueError, match="other starts"):
-        previous_levels(path, argparse.Namespace(starts=100, seed=5), ["case"])
+        previous_levels(path, argparse.Namespace(starts=100, seed=5, layout="paper"), ["case"])
+    with pytest.raises(ValueError, match="layout 'paper'"):
+        previous_levels(path, argparse.Namespace(starts=3, seed=5, layout="dense"), ["case"])

@@ -35,8 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import planning
-from jaxmerge import scenario as sc
-from jaxmerge.env import IntentMerge
+from jaxmerge.env import IntentMerge, as_single_state
 
 # Their own starts: apart from the evaluation's (train.evaluation.EvalConfig.seed, 20230) and
 # the yardstick's (the same seed); the nominal start is in every set.
@@ -106,22 +105,22 @@ def record(env: IntentMerge, states, actions) -> Demonstrations:
         intent=states.intent.astype(jnp.int32))
 
 
-def demonstration_starts(num_starts: int, seed: int = DEMONSTRATION_SEED,
-                         env: IntentMerge | None = None):
-    """The demonstrations' start states, leaves (num_starts + 1, 10, ...): the nominal start
-    and `num_starts` jittered ones (`planning.jittered_starts`) of every case."""
-    env = env or IntentMerge()
-    starts = planning.jittered_starts(num_starts, seed)
-    return planning.start_states(env, starts, tuple(range(len(sc.CASES))))
+def demonstration_starts(num_starts: int, seed: int = DEMONSTRATION_SEED):
+    """The demonstrations' start states, leaves (num_starts + 1, 10, ...) as the planner
+    searches them (`MultiAgentMerge(PAPER_SINGLE)`'s): the nominal start and `num_starts`
+    jittered ones (`planning.jittered_starts`) of every case."""
+    planner = planning.Planner()
+    return planning.start_states(planner.env, planning.jittered_starts(num_starts, seed),
+                                 planner.cases)
 
 
-def planner_actions(sharing: bool, num_starts: int, seed: int = DEMONSTRATION_SEED,
-                    env: IntentMerge | None = None) -> np.ndarray:
+def planner_actions(sharing: bool, num_starts: int, seed: int = DEMONSTRATION_SEED
+                    ) -> np.ndarray:
     """(D, H) int32 the planner's actions (-1 after an episode's end) from the nominal start and
     `num_starts` jittered ones of every case (`planning.search_starts`): the "intent" level's
     policies with sharing, the "none" level's without. D = (num_starts + 1) x 10, the case
     varying fastest."""
-    states = demonstration_starts(num_starts, seed, env)
+    states = demonstration_starts(num_starts, seed)
     result = planning.search_starts("intent" if sharing else "none", states,
                                     chunk=max(num_starts, 1))
     return np.asarray(result.actions).reshape(-1, result.actions.shape[-1]).astype(np.int32)
@@ -134,7 +133,7 @@ def replay_demonstrations(actions: np.ndarray, sharing: bool, num_starts: int,
     starts, with the observations the run sees (the intent vector with sharing, zeros
     without)."""
     env = env or IntentMerge()
-    states = demonstration_starts(num_starts, seed, env)
+    states = as_single_state(demonstration_starts(num_starts, seed))
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), states)
     flat = flat.replace(sharing=jnp.full(flat.sharing.shape, sharing))
     return record(env, flat, jnp.asarray(actions, jnp.int32))
@@ -187,12 +186,12 @@ REPLAY_TOLERANCE = 1e-4
 
 
 def _source_digest() -> str:
-    """A digest of the simulator's and the planner's source (jaxmerge/*.py) and this module:
-    demonstrations searched by other code are searched again."""
+    """A digest of the simulator's and the planner's source (jaxmerge/**/*.py) and this
+    module: demonstrations searched by other code are searched again."""
     digest = hashlib.sha256()
-    package = Path(planning.__file__).parent
-    for path in sorted(package.glob("*.py")) + [Path(__file__)]:
-        digest.update(path.name.encode())
+    package = Path(planning.__file__).parents[1]
+    for path in sorted(package.rglob("*.py")) + [Path(__file__)]:
+        digest.update(str(path.relative_to(package.parent)).encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 

@@ -132,7 +132,7 @@ def figures(nominal: dict, jittered: dict | None, cases: np.ndarray,
 
 def sender_groups(cases: list[tuple]) -> list[tuple[str, np.ndarray]]:
     """(label, case indices) per sender and intent: the cases in which that sender has that
-    intent (`jaxmerge.layout_feasibility.sender_cases`' tuples of (intent, trigger))."""
+    intent (`jaxmerge.layout.Layout.cases`' tuples of (intent, trigger))."""
     groups = []
     for m in range(len(cases[0])):
         intents = list(dict.fromkeys(case[m][0] for case in cases))

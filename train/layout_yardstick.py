@@ -4,7 +4,7 @@
     python -m train.layout_yardstick --layouts dense --widths 16 --movers all --reference-cases 0
 
 For each layout and each of its senders' cases, from the nominal start, `jaxmerge.
-layout_planning` searches the receivers' joint actions with the case known, at each of
+planning.joint` searches the receivers' joint actions with the case known, at each of
 `--widths`, at most `--movers` receivers acting per step (one by default: at the same cost
 it searched better than every joint action, docs/multi_agent_learning.md). The value is a
 cooperative ceiling for the receivers (one planner that knows the case and drives all K),
@@ -36,9 +36,8 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from jaxmerge.env import MultiAgentMerge
-from jaxmerge.layout import LAYOUTS
-from jaxmerge.layout_feasibility import case_arrays, case_label, sender_cases
-from jaxmerge.layout_planning import LayoutPlanner, movers_arg
+from jaxmerge.layout import LAYOUTS, case_label
+from jaxmerge.planning import LayoutPlanner, movers_arg
 from train.agents.mapqn.evaluate import greedy_episode
 from train.run_folder import atomic_write
 
@@ -101,8 +100,8 @@ def plan_layout(name: str, width: int, movers: int | None = None,
     """One layout's plans at one width, checked by the replays; a JSON-ready dict."""
     layout = LAYOUTS[name]
     planner = LayoutPlanner(layout, width, movers)
-    intents, triggers = case_arrays(layout)
-    cases = sender_cases(layout)
+    intents, triggers = layout.case_arrays()
+    cases = layout.cases
     started = time.perf_counter()
     states = planner.start_states(intents, triggers)
     plans = planner.search(states)
@@ -135,7 +134,7 @@ def plan_layout(name: str, width: int, movers: int | None = None,
 
 def markdown(report: dict[str, Any]) -> str:
     lines = ["# The layouts' yardstick: planned return per receiver, case known", "",
-             "`python -m train.layout_yardstick` (`jaxmerge.layout_planning`): per senders' "
+             "`python -m train.layout_yardstick` (`jaxmerge.planning.joint`): per senders' "
              "case, from the nominal start, the best team return / K that one planner driving "
              "all K receivers with the case known finds (a lower bound on that cooperative "
              "ceiling, not what a receiver observing only its surroundings achieves).", ""]
@@ -185,7 +184,7 @@ def main(argv=None) -> dict[str, Any]:
         runs = report["layouts"].get(name, {}).get("widths", {})
         row = {"date": date, "machine": f"{platform.platform()}, {jax.devices()[0]}",
                "receivers": LAYOUTS[name].num_receivers,
-               "cases": [case_label(c) for c in sender_cases(LAYOUTS[name])], "widths": runs}
+               "cases": [case_label(c) for c in LAYOUTS[name].cases], "widths": runs}
         for width in args.widths:
             run = plan_layout(name, width, args.movers, args.reference_cases)
             run["date"] = date

@@ -774,7 +774,7 @@ def _previous_timing(out: Path) -> dict | None:
 
 def layout_main(args: argparse.Namespace, wall_start: float) -> int:
     """`--layout NAME`: train (or read `--from-run`), evaluate, write the layout's tables."""
-    from jaxmerge.layout_feasibility import sender_cases
+
     from train.layout_results import write_layout_results
 
     log = lambda line: print(line, flush=True)  # noqa: E731
@@ -845,7 +845,7 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
     extra = {"layout": args.layout, "seeds_per_scenario": seeds,
              "seeds": sorted({int(r["seed"]) for r in evaluation["runs"]}),
              "num_starts": evaluation.get("num_starts"), "learner": config.to_dict()}
-    text = write_layout_results(out, evaluation, sender_cases(layout), title, timing, status,
+    text = write_layout_results(out, evaluation, layout.cases, title, timing, status,
                                 extra, metrics_csv)
     print(text)
     print(f"wrote {out / 'table.md'}, table.csv, summary.json, sharing_effect.png, "

@@ -6,13 +6,16 @@
     python -m train.yardstick --report                 # tables and figure from the JSON
     python -m train.yardstick --guide-runs train/results/main-job/eval.json   # trained guides
     python -m train.yardstick --levels none           # search one level, keep the others
+    python -m train.yardstick --layout two_by_two --starts 0   # a layout's receivers
 
-For each of the 10 intent cases, from the nominal start and from `--starts` jittered ones, the
-best return `jaxmerge.planning` finds for a receiver that knows the case (V_case), the intent
-only (V_intent: sharing), or nothing (V_none: no sharing); and the value of sharing,
-V_intent - V_none, per case and start. Every policy found is replayed in the JAX simulator
-(its returns must equal the search's exactly) and, on the first `--reference-starts` starts
-(the nominal first), in highway-env. Writes to `--out`:
+For each of the layout's senders' cases (the paper's: the 10 intent cases), from the nominal
+start and from `--starts` jittered ones, the best team return `jaxmerge.planning` finds for
+receivers that know the case (V_case), the intents only (V_intent: sharing), or nothing
+(V_none: no sharing); and the value of sharing, V_intent - V_none, per case and start. On a
+layout with several receivers one planner drives them all, knowing what any of them has seen
+(`jaxmerge.planning.search`): a cooperative ceiling. Every policy found is replayed in the JAX
+simulator (its returns must equal the search's exactly) and, on the first `--reference-starts`
+starts (the nominal first), in highway-env. Writes to `--out`:
 
     yardstick.json  per level: the search's settings and diagnostics, every start's per-case
                     returns and actions, the replays' largest differences, timings
@@ -20,9 +23,14 @@ V_intent - V_none, per case and start. Every policy found is replayed in the JAX
                     starts (mean and 95 % bootstrap CI over starts), the value of sharing
     yardstick.png   the three values per case
 
-The starts are drawn by `jaxmerge.planning.jittered_starts` (the humans jittered as training
-draws them, the same placement for every case of a start), not the evaluation's per-case
-starts: a receiver that does not know the case must face its cases from one placement.
+The starts are drawn by `jaxmerge.planning.jittered_starts` (every vehicle jittered as
+training draws it, the same placement for every case of a start), not the evaluation's
+per-case starts: a receiver that does not know the case must face its cases from one
+placement.
+
+The paper's layout is searched at the widths of `planning.LEVEL_CONFIGS` (chosen there), guided
+by the best open-loop plans; another layout at `--width` nodes per group with at most
+`--movers` receivers acting per step, unguided (docs/yardstick.md gives the costs).
 """
 
 from __future__ import annotations
@@ -38,11 +46,12 @@ from typing import Any
 import jax
 import numpy as np
 
-from jaxmerge import feasibility, planning
-from jaxmerge import scenario as sc
+from jaxmerge import planning
+from jaxmerge.layout import LAYOUTS, PAPER_SINGLE, Layout, case_label
+from jaxmerge.planning import feasibility
 from train import stats
 from train.dqn import check_writable
-from train.evaluation import CASE_LABELS, EvalConfig
+from train.evaluation import EvalConfig
 from train.plots import save_figure
 from train.run_folder import atomic_write
 
@@ -73,7 +82,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "--out's yardstick.json (same starts; default: search every level)")
     parser.add_argument("--chunk", type=int, default=32, help="starts searched per call "
                         "(memory: ~40 MB per start at the default widths)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
+    parser.add_argument("--layout", choices=tuple(LAYOUTS), default="paper",
+                        help="the layout searched (`jaxmerge.layout.LAYOUTS`)")
+    parser.add_argument("--width", type=int, default=None, help="nodes per group at every "
+                        "level (default: `planning.LEVEL_CONFIGS` on the paper's layout, 16 "
+                        "on the others)")
+    parser.add_argument("--movers", type=planning.movers_arg, default=1, help="at most this "
+                        "many receivers act (not IDLE) per step, or 'all' (layouts with "
+                        "several receivers)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"results folder (default {DEFAULT_OUT}, and {DEFAULT_OUT}/LAYOUT "
+                        "for a layout other than the paper's)")
     parser.add_argument("--report", action="store_true", help="rebuild yardstick.md and "
                         "yardstick.png from --out's yardstick.json, searching nothing")
     return parser
@@ -98,36 +117,46 @@ def run_guides(paths, level: str, limit: int = MAX_RUN_GUIDES) -> np.ndarray | N
     return np.stack([policy for _, policy in best])
 
 
-RESULT_KEYS = ("value", "returns", "actions", "partition", "partition_violations",
+RESULT_KEYS = ("value", "returns", "actions", "joint", "partition", "partition_violations",
                "split_margin", "fullest_room", "steps")
+DEFAULT_LAYOUT_WIDTH = 16  # nodes per group on a layout other than the paper's (`--width`)
 
 
 def previous_levels(path: Path, args, levels) -> dict[str, tuple[dict, dict, float]]:
     """The `levels`' (results, replay checks, search time) from an earlier yardstick.json with
-    the same starts (its arrays as numpy arrays), for a run that searches the others."""
+    the same layout and starts (its arrays as numpy arrays), for a run that searches the
+    others."""
     document = json.loads(path.read_text())
     if (document["starts"]["jittered"], document["starts"]["seed"]) != (args.starts, args.seed):
         raise ValueError(f"{path} was searched from other starts ({document['starts']})")
+    if document.get("layout", "paper") != args.layout:
+        raise ValueError(f"{path} was searched on layout {document.get('layout', 'paper')!r}")
     out = {}
     for level in levels:
         stored = document["levels"][level]
         result = {k: (np.asarray(stored[k]) if isinstance(stored[k], list) else stored[k])
-                  for k in RESULT_KEYS}
+                  for k in RESULT_KEYS if k in stored}
+        result.setdefault("joint", planning.joint_actions(1))  # written before layouts
         out[level] = (result, stored["checks"], stored["search_s"])
     return out
 
 
-def check_replays(level_results: dict[str, dict], states, starts, reference_starts: int,
-                  progress=print) -> dict[str, dict]:
+def receiver_actions(result: dict) -> np.ndarray:
+    """(P, C, H, K) each receiver's actions of a level's result (its joint action indices)."""
+    actions, joint = np.asarray(result["actions"]), np.asarray(result["joint"])
+    return np.where(actions[..., None] >= 0, joint[np.maximum(actions, 0)], -1)
+
+
+def check_replays(planner: planning.Planner, level_results: dict[str, dict], states, starts,
+                  reference_starts: int, progress=print) -> dict[str, dict]:
     """Each level's policies replayed: in the JAX env (all starts) and in highway-env (the first
     `reference_starts` starts); the largest |difference| to the search's returns."""
-    env = planning.IntentMerge()
-    cases = tuple(range(len(sc.CASES)))
     flat_states = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), states)
     checks = {}
     for level, result in level_results.items():
-        actions = result["actions"]
-        replayed = planning.replay(env, flat_states, actions.reshape(-1, actions.shape[-1]))
+        actions = receiver_actions(result)
+        actions = actions.reshape(-1, *actions.shape[2:])  # (P x C, H, K)
+        replayed = planning.replay(planner.env, flat_states, actions)
         jax_returns = np.asarray(replayed["return"]).reshape(result["returns"].shape)
         check = {"jax_max_abs_diff": float(np.max(np.abs(jax_returns - result["returns"]))),
                  "crashes": int(np.asarray(replayed["crashed"]).sum()),
@@ -135,9 +164,10 @@ def check_replays(level_results: dict[str, dict], states, starts, reference_star
         if reference_starts:
             n = min(reference_starts, len(starts))
             start_time = time.perf_counter()
-            scenarios = [s for start in starts[:n] for s in planning.case_scenarios(start, cases)]
-            reference = planning.reference_replay(scenarios, actions[:n].reshape(-1,
-                                                                                 actions.shape[-1]))
+            scenarios = [e for start in starts[:n]
+                         for e in planning.case_episodes(planner.layout, start, planner.cases)]
+            reference = planning.reference_replay(planner.layout, scenarios,
+                                                  actions[:len(scenarios)])
             difference = np.abs(reference["return"] - jax_returns[:n].reshape(-1))
             check.update(reference_episodes=len(scenarios),
                          reference_max_abs_diff=float(difference.max()),
@@ -151,22 +181,27 @@ def check_replays(level_results: dict[str, dict], states, starts, reference_star
     return checks
 
 
-def summarise(level_results: dict[str, dict], n_resamples: int = stats.N_RESAMPLES) -> dict:
+def summarise(level_results: dict[str, dict], layout: Layout,
+              n_resamples: int = stats.N_RESAMPLES) -> dict:
     """Per case and level: the nominal value, the jittered starts' mean and 95 % CI; the value
     of sharing (V_intent - V_none, paired by start) likewise; means over the cases."""
-    weights = planning.case_weights()
+    weights = layout.case_weights()
+
+    def values(per_start: np.ndarray) -> dict[str, float | None]:
+        """The nominal start's value, the jittered starts' mean and CI (None without them)."""
+        out = {"nominal": float(per_start[0]), "mean": None, "low": None, "high": None}
+        if len(per_start) > 1:
+            interval = stats.mean_ci(per_start[1:], n_resamples=n_resamples)
+            out.update(mean=interval.estimate, low=interval.low, high=interval.high)
+        return out
+
     rows = []
-    for c, label in enumerate(CASE_LABELS):
+    for c, label in enumerate(case_label(case) for case in layout.cases):
         row: dict[str, Any] = {"label": label}
         for level, result in level_results.items():
-            returns = result["returns"][:, c]
-            interval = stats.mean_ci(returns[1:], n_resamples=n_resamples)
-            row[level] = {"nominal": float(returns[0]), "mean": interval.estimate,
-                          "low": interval.low, "high": interval.high}
-        sharing = level_results["intent"]["returns"][:, c] - level_results["none"]["returns"][:, c]
-        interval = stats.mean_ci(sharing[1:], n_resamples=n_resamples)
-        row["sharing_value"] = {"nominal": float(sharing[0]), "mean": interval.estimate,
-                                "low": interval.low, "high": interval.high}
+            row[level] = values(result["returns"][:, c])
+        row["sharing_value"] = values(level_results["intent"]["returns"][:, c]
+                                      - level_results["none"]["returns"][:, c])
         rows.append(row)
     overall = {}
     for level, result in level_results.items():
@@ -177,7 +212,8 @@ def summarise(level_results: dict[str, dict], n_resamples: int = stats.N_RESAMPL
             "jittered_mean": float(per_start[1:].mean()) if len(per_start) > 1 else None,
             "jittered_weighted": (float((per_start[1:] @ weights).mean())
                                   if len(per_start) > 1 else None)}
-    return {"rows": rows, "overall": overall}
+    return {"rows": rows, "overall": overall, "layout": layout.name,
+            "receivers": layout.num_receivers}
 
 
 def markdown(summary: dict, num_starts: int) -> str:
@@ -188,11 +224,15 @@ def markdown(summary: dict, num_starts: int) -> str:
             return f"{v['nominal']:.2f}"
         return f"{v['nominal']:.2f} / {v['mean']:.2f} [{v['low']:.2f}, {v['high']:.2f}]"
 
+    layout, receivers = summary.get("layout", "paper"), summary.get("receivers", 1)
+    team = (f"the team return of its {receivers} receivers (one planner drives them all), "
+            if receivers > 1 else "")
+    spread = (f" / the mean over {num_starts} jittered starts [95 % bootstrap CI over starts]"
+              if num_starts else "")
     lines = [
-        "Per case: the nominal start's value / the mean over "
-        f"{num_starts} jittered starts [95 % bootstrap CI over starts] "
-        "(`python -m train.yardstick`, `jaxmerge.planning`: lower bounds, each an achievable "
-        "policy replayed in both simulators).", "",
+        f"Layout `{layout}`. Per case: {team}the nominal start's value{spread} "
+        f"(`python -m train.yardstick --layout {layout}`, `jaxmerge.planning`: lower bounds, "
+        "each an achievable policy replayed in both simulators).", "",
         "| case | V_case (case known) | V_intent (sharing) | V_none (no sharing) | "
         "value of sharing (V_intent - V_none) |",
         "|---|---|---|---|---|"]
@@ -200,9 +240,10 @@ def markdown(summary: dict, num_starts: int) -> str:
         lines.append(f"| {row['label']} | {cell(row['case'])} | {cell(row['intent'])} | "
                      f"{cell(row['none'])} | {cell(row['sharing_value'])} |")
     o = summary["overall"]
-    for key, name in (("nominal_mean", "mean over the 10 cases, nominal"),
+    count = len(summary["rows"])
+    for key, name in (("nominal_mean", f"mean over the {count} cases, nominal"),
                       ("nominal_weighted", "weighted as training draws the cases, nominal"),
-                      ("jittered_mean", "mean over the 10 cases, jittered"),
+                      ("jittered_mean", f"mean over the {count} cases, jittered"),
                       ("jittered_weighted", "weighted as training draws the cases, jittered")):
         if o["case"][key] is None:
             continue
@@ -222,19 +263,23 @@ def figure(summary: dict, path: Path) -> None:
 
     rows = summary["rows"]
     x = np.arange(len(rows))
-    fig, ax = plt.subplots(figsize=(10, 3.6))
+    fig, ax = plt.subplots(figsize=(max(10, 0.3 * len(rows)), 3.6))
     for k, (level, name) in enumerate(LEVEL_NAMES.items()):
         nominal = np.array([r[level]["nominal"] for r in rows])
+        ax.bar(x + (k - 1) * 0.27, nominal, 0.27, label=name)
+        if rows[0][level]["mean"] is None:
+            continue  # the nominal start only
         low = np.array([r[level]["low"] for r in rows])
         high = np.array([r[level]["high"] for r in rows])
         mean = np.array([r[level]["mean"] for r in rows])
         errors = np.nan_to_num(np.stack([mean - low, high - mean]))
-        ax.bar(x + (k - 1) * 0.27, nominal, 0.27, label=name)
         ax.errorbar(x + (k - 1) * 0.27, mean, yerr=errors, fmt="none", color="k", lw=0.8,
                     capsize=2)
     ax.set_xticks(x, [r["label"] for r in rows], rotation=30, ha="right")
-    ax.set_ylabel("return (planner)")
-    ax.set_ylim(min(0.0, ax.get_ylim()[0]), 4.7)
+    ax.set_ylabel("return (planner)" if summary.get("receivers", 1) == 1
+                  else "team return (planner)")
+    top = max(r[level]["nominal"] for r in rows for level in LEVEL_NAMES)
+    ax.set_ylim(min(0.0, ax.get_ylim()[0]), 1.3 * top)  # room for the legend
     ax.legend(ncol=3, loc="upper right")
     ax.set_title("A receiver that plans (bars: nominal start; whiskers: jittered starts' "
                  "95 % CI)", fontsize=10)
@@ -242,8 +287,20 @@ def figure(summary: dict, path: Path) -> None:
     save_figure(fig, path, dpi=120)
 
 
+def level_configs(args) -> dict[str, tuple[planning.SearchConfig, ...]]:
+    """Each level's searches: the first start's, then its refinements (`search_starts`)."""
+    if args.width is None and args.layout == "paper":
+        return {level: (planning.LEVEL_CONFIGS[level], *planning.REFINE_CONFIGS[level])
+                for level in planning.LEVELS}
+    width = args.width or DEFAULT_LAYOUT_WIDTH
+    config = planning.SearchConfig(width=width, reserve=width // 2)
+    return {level: (config,) for level in planning.LEVELS}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.out is None:
+        args.out = DEFAULT_OUT if args.layout == "paper" else DEFAULT_OUT / args.layout
     if args.report:
         path = args.out / "yardstick.json"
         if not path.exists():
@@ -262,16 +319,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.chunk < 1:
         print("error: --chunk must be >= 1", file=sys.stderr)
         return 2
+    if args.width is not None and args.width < 1:
+        print("error: --width must be >= 1", file=sys.stderr)
+        return 2
+    if args.guide_runs and args.layout != "paper":
+        print("error: --guide-runs: trained runs guide the paper's layout only",
+              file=sys.stderr)
+        return 2
     error = check_writable(args.out)
     if error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     started = time.perf_counter()
-    starts = planning.jittered_starts(args.starts, args.seed)
-    env = planning.IntentMerge()
-    states = planning.start_states(env, starts, tuple(range(len(sc.CASES))))
-    print(f"yardstick: {len(starts)} starts (the nominal one and {args.starts} jittered) x "
-          f"{len(sc.CASES)} cases, levels {', '.join(planning.LEVELS)}", flush=True)
+    # The paper's layout as IntentMerge observes it (its fixed-slot vector), as before layouts.
+    layout = PAPER_SINGLE if args.layout == "paper" else LAYOUTS[args.layout]
+    configs = level_configs(args)
+    planner = planning.Planner(layout, configs["case"][0], movers=args.movers)
+    starts = planning.jittered_starts(args.starts, args.seed, layout=layout)
+    states = planning.start_states(planner.env, starts, planner.cases)
+    print(f"yardstick: layout {layout.name}, {len(starts)} starts (the nominal one and "
+          f"{args.starts} jittered) x {len(planner.cases)} cases, {len(planner.joint)} joint "
+          f"actions, levels {', '.join(planning.LEVELS)}", flush=True)
     results, timings, floors, checks, kept = {}, {}, {}, {}, {}
     searched_levels = tuple(args.levels or planning.LEVELS)
     if set(searched_levels) != set(planning.LEVELS):
@@ -282,13 +350,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --levels: {error}", file=sys.stderr)
             return 2
     try:
-        floor_start = time.perf_counter()
-        plans = feasibility.receiver_plans()
-        scores = planning.open_loop_scores(env, jax.tree.map(lambda x: x[0], states), plans)
-        print(f"  open-loop plans: {len(plans)} scored from the nominal start "
-              f"({time.perf_counter() - floor_start:.0f} s)", flush=True)
+        if layout.num_receivers == 1:
+            floor_start = time.perf_counter()
+            plans = feasibility.receiver_plans()
+            scores = planning.open_loop_scores(planner.env, jax.tree.map(lambda x: x[0], states),
+                                               plans)
+            print(f"  open-loop plans: {len(plans)} scored from the nominal start "
+                  f"({time.perf_counter() - floor_start:.0f} s)", flush=True)
         for level in planning.LEVELS:
-            guide, floors[level] = planning.open_loop_guide(level, scores, plans)
+            guide = None
+            if layout.num_receivers == 1:
+                guide, floors[level] = planning.open_loop_guide(level, scores, plans,
+                                                                layout=layout)
             if level in kept:
                 results[level], checks[level], timings[level] = kept[level]
                 continue
@@ -299,7 +372,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"trained ones", flush=True)
             level_start = time.perf_counter()
             result = planning.search_starts(level, states, guide, args.chunk,
-                                            progress=lambda m: print(m, flush=True))
+                                            progress=lambda m: print(m, flush=True),
+                                            layout=layout, configs=configs[level],
+                                            movers=args.movers)
             timings[level] = time.perf_counter() - level_start
             results[level] = {k: getattr(result, k) for k in RESULT_KEYS}
             if results[level]["partition_violations"] > 0:
@@ -307,23 +382,26 @@ def main(argv: list[str] | None = None) -> int:
                       f"{results[level]['partition_violations']:.2e})", file=sys.stderr)
                 return 1
         replay_start = time.perf_counter()
-        checks.update(check_replays({lv: results[lv] for lv in searched_levels}, states,
-                                    starts, args.reference_starts,
+        checks.update(check_replays(planner, {lv: results[lv] for lv in searched_levels},
+                                    states, starts, args.reference_starts,
                                     progress=lambda m: print(m, flush=True)))
         replay_s = time.perf_counter() - replay_start
     except KeyboardInterrupt:
         print("interrupted: nothing written", file=sys.stderr)
         return 130
-    summary = summarise(results)
+    summary = summarise(results, layout)
     args.out.mkdir(parents=True, exist_ok=True)
     document = {
+        "layout": layout.name if args.layout != "paper" else "paper",
+        "movers": args.movers,
         "starts": {"nominal": True, "jittered": args.starts, "seed": args.seed},
         "guide_runs": [str(path) for path in args.guide_runs],
         "searched_levels": list(searched_levels),
-        "cases": list(CASE_LABELS), "weights": planning.case_weights().tolist(),
+        "cases": [case_label(case) for case in layout.cases],
+        "weights": layout.case_weights().tolist(),
         "levels": {level: {
-            "config": {k: v for k, v in vars(planning.LEVEL_CONFIGS[level]).items()},
-            "refine": [vars(c) for c in planning.REFINE_CONFIGS[level]],
+            "config": dict(vars(configs[level][0])),
+            "refine": [vars(c) for c in configs[level][1:]],
             "search_s": timings[level], "checks": checks[level],
             **{k: (v.tolist() if isinstance(v, np.ndarray) else v)
                for k, v in results[level].items()}} for level in results},

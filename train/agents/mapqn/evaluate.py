@@ -1,7 +1,7 @@
 """Greedy evaluation of a multi-agent receiver policy on every senders' case of its layout.
 
 A layout's *cases* are the combinations of its senders' (intent, trigger) choices
-(`jaxmerge.layout_feasibility.sender_cases`: 10 on `paper` and `one_by_three`, 20 on
+(`jaxmerge.layout.Layout.cases`: 10 on `paper` and `one_by_three`, 20 on
 `two_by_two`, ...). Per case, one episode from the nominal start (no jitter) and
 `num_starts` from jittered starts (`MultiAgentMerge.jittered_start`, the same starts for
 every run), each with the case's intents and triggers fixed, greedy over the available
@@ -36,8 +36,7 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from jaxmerge.env import count_step, receiver_totals
-from jaxmerge.layout import Episode
-from jaxmerge.layout_feasibility import case_arrays, case_label, sender_cases
+from jaxmerge.layout import Episode, case_label
 
 EVAL_SEED = 20230
 PER_RECEIVER = ("return", "length", "crashed", "merged")
@@ -68,8 +67,8 @@ def crashed_by_group(vehicle_crashed: np.ndarray, layout) -> dict[str, np.ndarra
 def layout_cases(layout) -> tuple[list[str], np.ndarray, np.ndarray]:
     """The layout's cases: labels ("INTENT@trigger+..."), (C, M) int32 intent ids and (C, M)
     trigger x (m; inf for IDLE)."""
-    intents, triggers = case_arrays(layout)
-    return [case_label(case) for case in sender_cases(layout)], intents, triggers
+    intents, triggers = layout.case_arrays()
+    return [case_label(case) for case in layout.cases], intents, triggers
 
 
 def greedy_episode(trainer, params, obs, state, max_steps: int = sc.MAX_EPISODE_STEPS,
@@ -122,7 +121,7 @@ class MultiAgentEvaluator:
         self.trainer, self.num_starts = trainer, num_starts
         env = trainer.env
         self.labels, intents, triggers = layout_cases(env.layout)
-        self.cases = sender_cases(env.layout)
+        self.cases = env.layout.cases
         c, n = len(self.labels), num_starts
         # Episode order: the C nominal starts, then C x n jittered ones (case-major).
         case = np.concatenate([np.arange(c), np.repeat(np.arange(c), n)])

@@ -1,6 +1,9 @@
 """Joint plans for a layout's receivers: a beam search with the senders' case known.
 
-The multi-agent counterpart of `jaxmerge.planning`'s "case" level. For each start (a senders'
+A second search beside `jaxmerge.planning.search`'s "case" level, kept for what that one does
+not report yet: each plan's per-receiver figures and the best crash-free all-merged plan of
+the final beam (`Plans.feasible_return`), which `train.layout_yardstick` and
+`planning.feasibility.planned_merges` read. For each start (a senders'
 case from the nominal start, or a jittered one), one deterministic episode of
 `MultiAgentMerge` is planned with the case known: the K receivers' *joint* meta-actions are
 searched together, as if one planner drove them all. The model is the simulator itself
@@ -13,16 +16,16 @@ The search, per start, all starts stepped together under `vmap` through one comp
 figures so far, its actions). Each policy step expands every node by every joint action its
 receivers may take: the actions `avail_actions` allows each active receiver (IDLE only for an
 inactive one, as the evaluator drives it), `5^K` joint actions at most, or those in which at
-most `movers` receivers act (the others IDLE, holding their targets). The children are ranked
-by the team return so far, the sum over receivers of each receiver's rewards while active
-(`env.count_step`, the evaluator's own count), and the best `width` kept. A crash is
-not forbidden: it costs its reward already and ends the episode; each plan reports its crash
-flags. An ended episode is frozen (its state kept, no further reward, its one child the all-
-IDLE action), so it keeps its place in the beam. Children that repeat a better child's state
-are dropped first, states counting as one when the receivers lie in the same cells of a grid
-(`resolution`, as `jaxmerge.planning` merges AV 1's states): without it the beam fills with
-near-copies and loses the prefixes (slowing down to merge behind a sender) that pay only
-later.
+most `movers` receivers act (the others IDLE, holding their targets; `search.joint_actions`).
+The children are ranked by the team return so far, the sum over receivers of each
+receiver's rewards while active (`env.count_step`, the evaluator's own count), and the best
+`width` kept. A crash is not forbidden: it costs its reward already and ends the episode;
+each plan reports its crash flags. An ended episode is frozen (its state kept, no further
+reward, its one child the all-IDLE action), so it keeps its place in the beam. Children that
+repeat a better child's state are dropped first, states counting as one when the receivers
+lie in the same cells of a grid (`resolution`, as `jaxmerge.planning.search` merges states):
+without it the beam fills with near-copies and loses the prefixes (slowing down to merge
+behind a sender) that pay only later.
 
 Returned per start (`Plans`): the best final node's joint actions (T, K), its team return
 and return per receiver (team / K), per receiver its return, crash and merge flags (merged:
@@ -45,7 +48,6 @@ one over all 5^K, and `two_by_two` (K = 2) worse (docs/multi_agent_learning.md).
 from __future__ import annotations
 
 import dataclasses
-import itertools
 
 import jax
 import jax.numpy as jnp
@@ -55,32 +57,11 @@ from flax import struct
 from jaxmerge import scenario as sc
 from jaxmerge.env import EnvState, MultiAgentMerge, count_step, receiver_totals
 from jaxmerge.layout import LAYOUTS, Layout
+from jaxmerge.planning.search import joint_actions
 
 IDLE = sc.ACTION_ID["IDLE"]
 NUM_ACTIONS = len(sc.ACTIONS)
 CANDIDATES = 4  # children examined for repeated states per node kept (x width)
-
-
-def joint_actions(num_receivers: int, movers: int | None = None) -> np.ndarray:
-    """(J, K) int32: the joint meta-actions searched, all-IDLE first. Every one of the 5^K
-    (`movers` None), or those in which at most `movers` receivers take an action other than
-    IDLE (1 + 4K for one mover)."""
-    if movers is not None and (isinstance(movers, bool) or not isinstance(movers, int)
-                               or movers < 1):
-        raise ValueError(f"movers must be a positive int or None, got {movers!r}")
-    others = [a for a in range(NUM_ACTIONS) if a != IDLE]
-    joint = [a for a in itertools.product([IDLE] + others, repeat=num_receivers)
-             if movers is None or sum(x != IDLE for x in a) <= movers]
-    return np.array(joint, np.int32).reshape(len(joint), num_receivers)
-
-
-def movers_arg(text: str) -> int | None:
-    """A command line's `movers`: a positive int, or "all" (None: every joint action)."""
-    if text == "all":
-        return None
-    if not text.isdigit() or int(text) < 1:
-        raise ValueError(f"movers must be a positive int or 'all', got {text!r}")
-    return int(text)
 
 
 @struct.dataclass
