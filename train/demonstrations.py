@@ -35,7 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import planning
-from jaxmerge.env import IntentMerge, as_single_state
+from jaxmerge import scenario as sc
+from jaxmerge.env import IntentMerge, MultiAgentMerge, as_single_state
+from jaxmerge.layout import PAPER_SINGLE
 
 # Their own starts: apart from the evaluation's (train.evaluation.EvalConfig.seed, 20230) and
 # the yardstick's (the same seed); the nominal start is in every set.
@@ -109,9 +111,9 @@ def demonstration_starts(num_starts: int, seed: int = DEMONSTRATION_SEED):
     """The demonstrations' start states, leaves (num_starts + 1, 10, ...) as the planner
     searches them (`MultiAgentMerge(PAPER_SINGLE)`'s): the nominal start and `num_starts`
     jittered ones (`planning.jittered_starts`) of every case."""
-    planner = planning.Planner()
-    return planning.start_states(planner.env, planning.jittered_starts(num_starts, seed),
-                                 planner.cases)
+    return planning.start_states(MultiAgentMerge(PAPER_SINGLE),
+                                 planning.jittered_starts(num_starts, seed),
+                                 tuple(range(len(sc.CASES))))
 
 
 def planner_actions(sharing: bool, num_starts: int, seed: int = DEMONSTRATION_SEED

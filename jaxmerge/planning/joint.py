@@ -57,7 +57,7 @@ from flax import struct
 from jaxmerge import scenario as sc
 from jaxmerge.env import EnvState, MultiAgentMerge, count_step, receiver_totals
 from jaxmerge.layout import LAYOUTS, Layout
-from jaxmerge.planning.search import joint_actions
+from jaxmerge.planning.search import _fingerprint, joint_actions
 
 IDLE = sc.ACTION_ID["IDLE"]
 NUM_ACTIONS = len(sc.ACTIONS)
@@ -125,7 +125,8 @@ class LayoutPlanner:
             (5^K joint actions, the full joint search).
         resolution: (x, y, speed) in m, m, m/s: children whose receivers lie in the same cells
             of this grid (same lanes, targets, flags) count as one state, the better return
-            kept (`_fingerprint`); None: only equal states merge.
+            kept (`search._fingerprint`, which active receivers read too); None: only equal
+            states merge.
     """
 
     def __init__(self, layout: Layout | str, width: int = 16, movers: int | None = None,
@@ -202,8 +203,8 @@ class LayoutPlanner:
         # beam fills with near-copies (one receiver's action barely moves the others) and
         # loses the slower prefixes that pay only later.
         score, index = jax.lax.top_k(score.reshape(-1), min(score.size, CANDIDATES * w))
-        prints = jax.vmap(self._fingerprint)(jax.tree.map(lambda x: flat(x)[index], states),
-                                             flat(active)[index])
+        prints = jax.vmap(lambda s, a: _fingerprint(s, k, self.resolution, a))(
+            jax.tree.map(lambda x: flat(x)[index], states), flat(active)[index])
         earlier = jnp.tril(jnp.ones((index.size, index.size), bool), -1)
         repeat = jnp.any(earlier & (prints[:, None] == prints[None, :])
                          & jnp.isfinite(score)[None, :], axis=1)
@@ -215,26 +216,6 @@ class LayoutPlanner:
         actions = beam.actions[parent].at[:, t].set(applied.astype(jnp.int8))
         return Beam(state=jax.tree.map(take, states), active=take(active),
                     totals=jax.tree.map(take, totals), score=score, actions=actions)
-
-    def _fingerprint(self, state: EnvState, active):
-        """() a number that states alike share: the receivers' x, y and speed rounded to
-        `resolution`, their lanes, targets, crash and merge flags, and which are active,
-        under a fixed random projection (with `resolution` None, every field of the state
-        unrounded)."""
-        v, k = state.vehicles, self.layout.num_receivers
-        dtype = v.speed.dtype
-        if self.resolution is None:
-            fields = [v.position.reshape(-1), v.heading, v.speed, v.target_speed, v.timer,
-                      v.target_lane, v.lane, v.crashed, state.merged, state.sender_fired,
-                      active]
-        else:
-            dx, dy, dv = self.resolution
-            fields = [jnp.floor(v.position[:k, 0] / dx), jnp.floor(v.position[:k, 1] / dy),
-                      jnp.floor(v.speed[:k] / dv), v.target_speed[:k], v.target_lane[:k],
-                      v.lane[:k], v.crashed[:k], state.merged, active]
-        fields = jnp.concatenate([jnp.asarray(f).astype(dtype).reshape(-1) for f in fields])
-        weights = jax.random.normal(jax.random.key(0), fields.shape, dtype)
-        return jnp.sum(fields * weights)
 
     def search(self, states: EnvState) -> Plans:
         """The plans of B starts (`start_states`' leaves (B, ...)), `MAX_EPISODE_STEPS`

@@ -148,13 +148,13 @@ def movers_arg(text: str) -> int | None:
     return int(text)
 
 
-def _fingerprint(state: EnvState, num_receivers: int, resolution=None):
+def _fingerprint(state: EnvState, num_receivers: int, resolution=None, active=None):
     """() a number that equal states share: the state's fields under a fixed random projection.
 
     With `resolution` (x, y, speed in m, m, m/s), the receivers' positions and speeds are
     rounded to it first and only the receivers' state is read: nodes whose receivers are about
     as far, as fast, on the same lanes and targets, then count as one (the better return is
-    kept).
+    kept). `active` (K,) bool, where given, is read too (which receivers still count).
     """
     v, k = state.vehicles, num_receivers
     if resolution is None:
@@ -170,6 +170,8 @@ def _fingerprint(state: EnvState, num_receivers: int, resolution=None):
             jnp.floor(v.speed[:k] / dv), v.target_speed[:k],
             v.target_lane[:k].astype(v.speed.dtype), v.lane[:k].astype(v.speed.dtype),
             v.crashed[:k].astype(v.speed.dtype), state.merged.astype(v.speed.dtype)])
+    if active is not None:
+        fields = jnp.concatenate([fields, active.astype(fields.dtype)])
     weights = jax.random.normal(jax.random.key(0), fields.shape, fields.dtype)
     return jnp.sum(fields * weights)
 
