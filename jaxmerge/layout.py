@@ -199,6 +199,10 @@ class Episode:
                            self.longitudinal, self.speeds)
 
 
+# The vehicle groups, in slot order (`road.vehicles`' order: receivers, senders, humans).
+VEHICLE_GROUPS = ("receivers", "senders", "humans")
+
+
 @dataclasses.dataclass(frozen=True)
 class Layout:
     """A scenario on the merge road, as data (see the module docstring).
@@ -361,6 +365,24 @@ class Layout:
     @property
     def sender_slots(self) -> np.ndarray:
         return np.arange(self.num_receivers, self.num_controlled)
+
+    def group_slices(self) -> dict[str, slice]:
+        """The slots of each of `VEHICLE_GROUPS`."""
+        k, c = self.num_receivers, self.num_controlled
+        return {"receivers": slice(0, k), "senders": slice(k, c),
+                "humans": slice(c, self.num_vehicles)}
+
+    def slot_names(self) -> list[str]:
+        """(N,) a name per vehicle slot: "receiver 1".., "sender 1".., "human 1".. (1-based, as
+        the layout tables number the senders)."""
+        return [f"{group[:-1]} {i + 1}" for group, part in self.group_slices().items()
+                for i in range(part.stop - part.start)]
+
+    def count_by_group(self, slot_flags) -> dict[str, np.ndarray]:
+        """{group: (...) how many of its vehicles are flagged} from (..., N) per-slot flags
+        (e.g. which vehicles crashed)."""
+        return {group: np.sum(np.asarray(slot_flags)[..., part], axis=-1)
+                for group, part in self.group_slices().items()}
 
     @property
     def obs_shape(self) -> tuple[int, ...]:

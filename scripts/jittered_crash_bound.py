@@ -7,10 +7,10 @@ Needs the folder's training/checkpoint.msgpack (written by `python -m train.repr
 greedy policies again on the evaluator's jittered starts (`train.agents.mapqn.evaluate.
 MultiAgentEvaluator`, the folder's eval.json's number of starts, the same keys), and for every start
 (case, start) on which some run's receiver crashed it plans that start with
-`jaxmerge.planning.joint`: the receivers' joint beam search with the senders' case known (the
-cooperative ceiling of docs/multi_agent_learning.md, "The planner's yardstick"). A crash on a
-start where no plan of the final beam merges every receiver crash-free is one no policy is
-shown to avoid; the others are the learner's own.
+`jaxmerge.planning.plan_each`: the receivers' joint beam search with the senders' case known
+(the cooperative ceiling of docs/yardstick.md). A crash on a start where the plan found does
+not merge every receiver crash-free is one no policy is shown to avoid; the others are the
+learner's own.
 
 Prints, per scenario and receiver, the share of jittered episodes in which it crashed, over
 all of them and over the starts the planner solved only, and writes `--out` (JSON; default:
@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.planning import LayoutPlanner, movers_arg
+from jaxmerge.planning import SearchConfig, movers_arg, plan_each, replay
 from train.agents.mapqn.evaluate import MultiAgentEvaluator
 from train.agents.mapqn.train import Trainer
 from train.batched import stack_trees
@@ -54,15 +54,16 @@ def jittered_crashes(folder: Path) -> tuple[MultiAgentEvaluator, list[dict], np.
 
 def solvable(evaluator: MultiAgentEvaluator, pairs: np.ndarray, width: int,
              movers: int | None) -> np.ndarray:
-    """(P,) bool: from the jittered start of each (case, start) pair, the planner's final beam
-    holds a plan that merges every receiver crash-free."""
-    planner = LayoutPlanner(evaluator.trainer.env.layout, width, movers)
-    env = planner.env
+    """(P,) bool: from the jittered start of each (case, start) pair, the receivers' joint
+    plan with the case known (`planning.plan_each`) merges every receiver crash-free."""
+    env = evaluator.trainer.env
     intents, triggers = env.layout.case_arrays()
     start = jax.jit(jax.vmap(env.jittered_start, in_axes=(0, 0, 0, None)))
     states = start(evaluator.jittered_keys(pairs), intents[pairs[:, 0]],
                    triggers[pairs[:, 0]], env.default_params)[1]
-    return np.isfinite(planner.search(states).feasible_return)
+    plans = plan_each(env.layout, states, SearchConfig(width=width), movers)
+    episodes = replay(env, states, plans.receiver_actions[:, 0])
+    return np.asarray(episodes["merged"]) & ~np.asarray(episodes["crashed"])
 
 
 def crash_bound(crashed: np.ndarray, runs: list[dict], pairs: np.ndarray,

@@ -8,9 +8,10 @@ For each layout in `jaxmerge.layout.LAYOUTS` (`jaxmerge.planning.feasibility`):
     with the receivers held back (SLOWER at every step) over 20 policy steps;
 (b) per senders' case, from the nominal start, how many of `--plans` random joint receiver
     plans end with every receiver on the highway and none crashed;
-(c) per senders' case, from the nominal start, the joint plan of `jaxmerge.planning.joint`
-    (`--width` nodes, at most `--movers` receivers acting per step: one by default, which
-    searched wider beams better than every joint action at the same cost, docs/layouts.md):
+(c) per senders' case, from the nominal start, the joint plan of `jaxmerge.planning.
+    plan_each` (the case known, `--width` nodes, at most `--movers` receivers acting per step:
+    one by default, which searched wider beams better than every joint action at the same
+    cost, docs/layouts.md):
     whether it merges every receiver crash-free, and its return per receiver.
 Writes JSON (default results/layouts_feasibility.json; the entries of layouts not rerun, and
 the parts of a layout not in `--parts`, are kept, with their own date) and prints a summary

@@ -553,3 +553,21 @@ def test_layout_names_are_checked():
         with pytest.raises(ValueError) as error:
             layout_named(name)
         assert ", ".join(LAYOUTS) in one_line(error.value)
+
+
+# The retired commands (`train.moved`) and the commands that replace them.
+RETIRED = {"train.layout_yardstick": "python -m train.yardstick --layout"}
+
+
+@pytest.mark.parametrize("module, pointer", RETIRED.items())
+def test_retired_commands_point_to_their_replacement(module, pointer):
+    import runpy
+    import sys
+
+    with pytest.raises(ImportError) as error:
+        __import__(module)
+    assert pointer in one_line(error.value)
+    sys.modules.pop(module, None)
+    with pytest.raises(SystemExit) as exit_:
+        runpy.run_module(module, run_name="__main__")
+    assert exit_.value.code == 2

@@ -25,7 +25,6 @@ from train.agents.mapqn.evaluate import (
     PER_RECEIVER,
     MultiAgentEvaluator,
     greedy_episode,
-    slot_names,
     summarise,
 )
 from train.agents.mapqn.losses import mixed_loss, mixed_targets
@@ -249,7 +248,7 @@ def test_greedy_evaluation_on_every_case(tiny, tiny_evaluation):
         assert 0.0 <= figures["merge_rate"] <= 1.0
         assert figures["receivers_crashed"] + figures["senders_crashed"] + figures[
             "humans_crashed"] == pytest.approx(slots.sum(axis=-1).mean())
-        assert len(figures["slot_crash_rate"]) == len(slot_names(layout)) == layout.num_vehicles
+        assert len(figures["slot_crash_rate"]) == len(layout.slot_names()) == layout.num_vehicles
     # Untrained receivers crash, and into others: some senders' or humans' slots crash too.
     assert nominal["crashed"].any() and nominal["vehicle_crashed"][..., k:].any()
     # The same seed's runs of one scenario evaluate alike, from the same starts.

@@ -8,7 +8,8 @@ triggers) serves the tests:
 - the policies replay: in the JAX env to the searched team returns exactly, in highway-env
   within the paper planner's tolerance;
 - more information is worth at least as much (V_case >= V_intent >= V_none on these cases);
-- a joint-action guide is kept within reach by a narrower search.
+- a joint-action guide is kept within reach by a narrower search;
+- `plan_each` (each state searched alone, the case known) finds the case level's plans.
 """
 
 from __future__ import annotations
@@ -101,6 +102,20 @@ def test_a_joint_guide_is_kept_within_reach(states, results):
         narrow.search("intent", states, guides=np.full_like(guide, 9)[None])
 
 
+def test_plan_each_finds_the_case_levels_plans(planner, states, results):
+    """The case level plans each case alone, so searching each case's state on its own (a batch
+    that could mix placements) gives the same plans; replayed, they merge every receiver
+    crash-free where `feasibility.planned_merges` says so."""
+    flat = jax.tree.map(lambda x: x[0], states)
+    alone = planning.plan_each(TWO_BY_TWO, flat, planner.config, movers=1)
+    assert alone.returns.shape == (len(CASES), 1)
+    np.testing.assert_array_equal(alone.returns[:, 0], results["case"].returns[0])
+    np.testing.assert_array_equal(alone.actions[:, 0], results["case"].actions[0])
+    replayed = planning.replay(planner.env, flat, alone.receiver_actions[:, 0])
+    np.testing.assert_array_equal(np.asarray(replayed["return"]), alone.value)
+    assert np.all(np.asarray(replayed["merged"]) & ~np.asarray(replayed["crashed"]))
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="case index 40"):
         planning.Planner(TWO_BY_TWO, cases=(0, 40))
@@ -108,3 +123,8 @@ def test_bad_input():
         planning.Planner("nowhere")
     with pytest.raises(ValueError, match="movers"):
         planning.joint_actions(2, movers=0)
+    with pytest.raises(ValueError, match="movers must be a positive int or 'all'"):
+        planning.movers_arg("none")
+    assert planning.movers_arg("all") is None and planning.movers_arg("2") == 2
+    one = planning.joint_actions(6, movers=1)
+    assert one.shape == (1 + 4 * 6, 6) and np.all(np.sum(one != 1, axis=1) <= 1)

@@ -38,13 +38,13 @@ from typing import Any
 
 import numpy as np
 
+from jaxmerge.layout import VEHICLE_GROUPS
 from train import stats
 from train.evaluation import mean_se
 from train.run_folder import atomic_write
 
 SCENARIOS = ("sharing", "no_sharing")
 METRICS = ("return", "merged", "receiver_crash", "any_crash")
-GROUPS = ("receivers", "senders", "humans")  # `train.agents.mapqn.evaluate.GROUPS`
 SCENARIO_NAMES = {"sharing": "sharing", "no_sharing": "no sharing"}  # eval.json's summary keys
 
 
@@ -260,7 +260,7 @@ def who_crashes(evaluation: dict[str, Any]) -> list[dict[str, Any]]:
                 slots = np.asarray(figures["slot_crash"], np.float64)[mask, c].mean(axis=0)
                 row[f"{kind}_slots"] = {n: float(v) for n, v in zip(names, slots, strict=True)
                                         if v > 0}
-                for group in GROUPS:
+                for group in VEHICLE_GROUPS:
                     row[f"{kind}_{group}_crashed"] = float(
                         np.asarray(figures[f"{group}_crashed"], np.float64)[mask, c].mean())
             if any(row[f"{kind}_slots"] for kind in per_kind):
@@ -299,7 +299,7 @@ def _diff(value: float | None) -> str:
 
 
 def _counts(row: dict[str, Any], prefix: str) -> str:
-    return " / ".join(f"{row[f'{prefix}_{g}_crashed']:.2f}" for g in GROUPS)
+    return " / ".join(f"{row[f'{prefix}_{g}_crashed']:.2f}" for g in VEHICLE_GROUPS)
 
 
 def crash_markdown(who: list[dict], kinds: list[str]) -> list[str]:

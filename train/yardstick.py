@@ -158,8 +158,10 @@ def check_replays(planner: planning.Planner, level_results: dict[str, dict], sta
         actions = actions.reshape(-1, *actions.shape[2:])  # (P x C, H, K)
         replayed = planning.replay(planner.env, flat_states, actions)
         jax_returns = np.asarray(replayed["return"]).reshape(result["returns"].shape)
+        merged_crash_free = np.asarray(replayed["merged"]) & ~np.asarray(replayed["crashed"])
         check = {"jax_max_abs_diff": float(np.max(np.abs(jax_returns - result["returns"]))),
                  "crashes": int(np.asarray(replayed["crashed"]).sum()),
+                 "merged_crash_free": int(merged_crash_free.sum()),
                  "episodes": int(jax_returns.size)}
         if reference_starts:
             n = min(reference_starts, len(starts))
@@ -216,8 +218,9 @@ def summarise(level_results: dict[str, dict], layout: Layout,
             "receivers": layout.num_receivers}
 
 
-def markdown(summary: dict, num_starts: int) -> str:
-    """The per-case table (yardstick.md)."""
+def markdown(summary: dict, num_starts: int, checks: dict[str, dict] | None = None) -> str:
+    """The per-case table (yardstick.md); with each level's replay `checks`, how many of its
+    episodes (starts x cases) every receiver merged in with none crashed."""
 
     def cell(v: dict) -> str:
         if num_starts == 0:
@@ -250,6 +253,13 @@ def markdown(summary: dict, num_starts: int) -> str:
         values = [o[level][key] for level in ("case", "intent", "none")]
         lines.append(f"| {name} | {values[0]:.2f} | {values[1]:.2f} | {values[2]:.2f} | "
                      f"{values[1] - values[2]:.2f} |")
+    counted = {level: check for level, check in (checks or {}).items()
+               if "merged_crash_free" in check}
+    if counted:
+        lines += ["", "Episodes (starts x cases) in which the policy found merges every receiver "
+                  "crash-free, replayed: " + ", ".join(
+            f"{LEVEL_NAMES[level]} {check['merged_crash_free']}/{check['episodes']}"
+            for level, check in counted.items()) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -308,8 +318,9 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         document = json.loads(path.read_text())
-        atomic_write(args.out / "yardstick.md", markdown(document["summary"],
-                                                        document["starts"]["jittered"]))
+        atomic_write(args.out / "yardstick.md", markdown(
+            document["summary"], document["starts"]["jittered"],
+            {level: entry["checks"] for level, entry in document["levels"].items()}))
         figure(document["summary"], args.out / "yardstick.png")
         return 0
     for name in ("starts", "reference_starts"):
@@ -413,9 +424,10 @@ def main(argv: list[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d %H:%M"),
     }
     atomic_write(args.out / "yardstick.json", json.dumps(document, indent=1))
-    atomic_write(args.out / "yardstick.md", markdown(summary, args.starts))
+    text = markdown(summary, args.starts, checks)
+    atomic_write(args.out / "yardstick.md", text)
     figure(summary, args.out / "yardstick.png")
-    print(markdown(summary, args.starts))
+    print(text)
     levels = ", ".join(f"{level} {seconds:.0f} s" for level, seconds in timings.items())
     print(f"searched in {sum(timings.values()):.0f} s ({levels}), replays {replay_s:.0f} s; "
           f"written to {args.out}/")

@@ -43,9 +43,9 @@ Any layout, with the JAX simulator (which the parity tests hold to the reference
     (`Layout.cases`), each from jittered starts, run for the full 20 policy steps with every
     receiver taking SLOWER at each step; only the senders' crash flags count.
 (b) Receivers that can merge, per case from the nominal start: random open-loop joint plans
-    with a closed-loop merge (`receivers_can_merge`), and the joint beam search of
-    `jaxmerge.planning.joint` with the case known (`planned_merges`), which finds a crash-free
-    all-merged plan where random plans are too rare to.
+    with a closed-loop merge (`receivers_can_merge`), and the planner's search with the case
+    known (`planned_merges`), which finds a crash-free all-merged plan where random plans are
+    too rare to.
 """
 
 from __future__ import annotations
@@ -63,7 +63,9 @@ import numpy as np
 from jaxmerge import scenario as sc
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import PAPER, Layout, case_label
-from jaxmerge.planning.joint import LayoutPlanner
+from jaxmerge.planning.replay import replay
+from jaxmerge.planning.search import SearchConfig, plan_each
+from jaxmerge.planning.starts import start_states
 from jaxmerge.reference import IntentMergeEnv
 
 Case = tuple[str, float | None]
@@ -545,16 +547,17 @@ def receivers_can_merge(layout: Layout, plans: int = 512, seed: int = 0) -> dict
 
 def planned_merges(layout: Layout, width: int = 8, movers: int | None = None
                    ) -> dict[str, dict]:
-    """Per senders' case, from the nominal start: the joint plan of `planning.joint` (the
-    receivers' joint beam search with the case known, `width` nodes, at most `movers`
-    receivers acting per step; None: any) — its return per receiver, whether it ends with
-    every receiver on the highway and none crashed, whether any vehicle crashed, and whether
-    any plan of the final beam merges every receiver crash-free ("feasible")."""
-    planner = LayoutPlanner(layout, width, movers)
-    plans = planner.search(planner.start_states(*layout.case_arrays()))
+    """Per senders' case, from the nominal start: the receivers' joint plan with the case
+    known (`search.plan_each`, `width` nodes, at most `movers` receivers acting per step;
+    None: any), replayed in the JAX simulator: its return per receiver, and whether it ends
+    with every receiver merged and none crashed."""
+    env = MultiAgentMerge(layout)
+    states = jax.tree.map(lambda x: x[0], start_states(env, [layout.nominal()],
+                                                       range(len(layout.cases))))
+    plans = plan_each(layout, states, SearchConfig(width=width), movers)
+    episodes = replay(env, states, plans.receiver_actions[:, 0])
+    ok = np.asarray(episodes["merged"]) & ~np.asarray(episodes["crashed"])
     return {case_label(case): {
-        "return_per_receiver": float(plans.return_per_receiver[i]),
-        "merged_crash_free": bool(plans.merged_crash_free[i]),
-        "any_crash": bool(plans.any_crash[i]),
-        "feasible": bool(np.isfinite(plans.feasible_return[i]))}
+        "return_per_receiver": float(plans.value[i]) / layout.num_receivers,
+        "merged_crash_free": bool(ok[i])}
         for i, case in enumerate(layout.cases)}

@@ -635,6 +635,25 @@ class Planner:
             fullest_room=float(out["fullest_room"]), steps=int(out["steps"]))
 
 
+
+def plan_each(layout: Layout | str, states: EnvState, config: SearchConfig = SearchConfig(),
+              movers: int | None = None) -> SearchResult:
+    """Case-known plans of B states, each searched on its own: the "case" level with every
+    state its own start, so one batch may mix cases and placements (e.g. the jittered starts
+    on which a learner crashed). The case level plans each case alone, so which of the
+    layout's cases a state holds is read from the state itself (its senders' intents and
+    triggers), not from the planner's case list.
+
+    Args:
+        states: leaves (B, ...), `MultiAgentMerge(layout)` states.
+    Returns:
+        the case level's `SearchResult` with P = B and C = 1: value (B,), returns (B, 1),
+        actions (B, 1, H) (`receiver_actions`: (B, 1, H, K)).
+    """
+    planner = Planner(layout, config, cases=(0,), movers=movers)
+    return planner.search("case", jax.tree.map(lambda x: x[:, None], states))
+
+
 # The nominal start is searched once more, wider, guided by the first search's policy (which
 # the wider search then keeps within reach), where the level's width left value behind
 # (measured from the nominal start, weighted: "none" 2.928 -> 3.014; "case" and "intent"

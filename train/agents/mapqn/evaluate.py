@@ -36,32 +36,12 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from jaxmerge.env import count_step, receiver_totals
-from jaxmerge.layout import Episode, case_label
+from jaxmerge.layout import VEHICLE_GROUPS, Episode, case_label
+from train.agents.mapqn.reference import cross_check, format_check
 
 EVAL_SEED = 20230
 PER_RECEIVER = ("return", "length", "crashed", "merged")
 PER_EPISODE = ("vehicle_crashed", "any_crash", "team_return", "actions")
-GROUPS = ("receivers", "senders", "humans")  # the vehicle groups, in slot order
-
-
-def group_slices(layout) -> dict[str, slice]:
-    """The slots of each vehicle group: receivers, senders, humans (`road.vehicles` order)."""
-    k, c = layout.num_receivers, layout.num_controlled
-    return {"receivers": slice(0, k), "senders": slice(k, c),
-            "humans": slice(c, layout.num_vehicles)}
-
-
-def slot_names(layout) -> list[str]:
-    """(N,) a name per vehicle slot: "receiver 1".., "sender 1".., "human 1".. (1-based, as
-    the layout tables number the senders)."""
-    return [f"{group[:-1]} {i + 1}" for group, part in group_slices(layout).items()
-            for i in range(part.stop - part.start)]
-
-
-def crashed_by_group(vehicle_crashed: np.ndarray, layout) -> dict[str, np.ndarray]:
-    """{group: (...) the number of its vehicles that crashed} from (..., N) slot flags."""
-    return {group: np.sum(np.asarray(vehicle_crashed)[..., part], axis=-1)
-            for group, part in group_slices(layout).items()}
 
 
 def layout_cases(layout) -> tuple[list[str], np.ndarray, np.ndarray]:
@@ -190,7 +170,7 @@ def summarise(episodes: dict, layout=None) -> dict[str, Any]:
                            "merge_rate": float(np.mean(episodes["merged"]))}
     if layout is not None:
         slots = np.asarray(episodes["vehicle_crashed"]).reshape(-1, layout.num_vehicles)
-        for group, crashed in crashed_by_group(slots, layout).items():
+        for group, crashed in layout.count_by_group(slots).items():
             out[f"{group}_crashed"] = float(np.mean(crashed))
         out["slot_crash_rate"] = slots.mean(axis=0).tolist()
     return out
@@ -217,7 +197,7 @@ def per_run_case(episodes: dict, layout=None) -> dict[str, list]:
            "team_return": case_mean(episodes["team_return"], False).tolist()}
     if layout is not None:
         slots = np.asarray(episodes["vehicle_crashed"], np.float64)
-        for group, crashed in crashed_by_group(slots, layout).items():
+        for group, crashed in layout.count_by_group(slots).items():
             out[f"{group}_crashed"] = case_mean(crashed, False).tolist()
         r, c, n = slots.shape[0], slots.shape[1], slots.shape[-1]
         out["slot_crash"] = slots.reshape(r, c, -1, n).mean(axis=2).tolist()
@@ -236,8 +216,6 @@ def evaluate_runs(trainer, params, env_params, runs, num_starts: int = 16,
     scenario's first `reference_seeds` seeds (None: every run) replayed in highway-env from
     each case's nominal start and its first `reference_starts` jittered ones
     (`reference.cross_check`; `progress` gets its progress lines)."""
-    from train.agents.mapqn.reference import cross_check  # it imports this module
-
     layout = trainer.env.layout
     evaluator = MultiAgentEvaluator(trainer, num_starts, seed)
     if reference and reference_starts > num_starts:
@@ -247,7 +225,7 @@ def evaluate_runs(trainer, params, env_params, runs, num_starts: int = 16,
     starts = {"nominal": nominal} if jittered is None else {"nominal": nominal,
                                                             "jittered": jittered}
     out = {"layout": trainer.config.layout, "cases": evaluator.labels,
-           "slots": slot_names(layout), "num_starts": num_starts, "seed": seed, "runs": [],
+           "slots": layout.slot_names(), "num_starts": num_starts, "seed": seed, "runs": [],
            "summary": {},
            "per_run_case": {name: per_run_case(episodes, layout)
                             for name, episodes in starts.items()}}
@@ -279,9 +257,7 @@ def format_summary(evaluation: dict) -> str:
                          f"merged {100 * f['merge_rate']:5.1f} %, receiver crash "
                          f"{100 * f['crash_rate']:5.1f} %, any crash "
                          f"{100 * f['any_crash_rate']:5.1f} %; crashed per episode: "
-                         + ", ".join(f"{f[f'{g}_crashed']:.2f} {g}" for g in GROUPS))
+                         + ", ".join(f"{f[f'{g}_crashed']:.2f} {g}" for g in VEHICLE_GROUPS))
     if "reference" in evaluation:
-        from train.agents.mapqn.reference import format_check
-
         lines.append(format_check(evaluation["reference"]))
     return "\n".join(lines)

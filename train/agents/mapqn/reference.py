@@ -38,8 +38,7 @@ import jax
 import numpy as np
 
 from jaxmerge import scenario as sc
-from jaxmerge.layout import Episode
-from train.agents.mapqn.evaluate import GROUPS, crashed_by_group, slot_names
+from jaxmerge.layout import VEHICLE_GROUPS, Episode
 from train.evaluation import reference_runs
 
 IDLE = sc.ACTION_ID["IDLE"]
@@ -154,7 +153,7 @@ def compare(jax_episodes: dict, ref_episodes: dict, layout) -> dict[str, Any]:
     float32 against float64 alone; None if none agree), "same_actions" and
     "same_crashed_slots" (the shares of episodes in which every receiver's action at every
     step, resp. the set of crashed slots, is the same)."""
-    names = slot_names(layout)
+    names = layout.slot_names()
     count = int(np.asarray(ref_episodes["any_crash"]).size)
     out: dict[str, Any] = {"episodes": count}
     for sim, e in (("jax", jax_episodes), ("reference", ref_episodes)):
@@ -163,7 +162,7 @@ def compare(jax_episodes: dict, ref_episodes: dict, layout) -> dict[str, Any]:
                     f"{sim}_crash_rate": float(np.mean(e["crashed"])),
                     f"{sim}_any_crash_rate": float(np.mean(e["any_crash"])),
                     f"{sim}_merge_rate": float(np.mean(e["merged"]))})
-        for group, crashed in crashed_by_group(slots, layout).items():
+        for group, crashed in layout.count_by_group(slots).items():
             out[f"{sim}_{group}_crashed"] = float(np.mean(crashed))
         out[f"{sim}_crashed_slots"] = {name: int(n) for name, n in zip(
             names, slots.sum(axis=0), strict=True) if n}
@@ -265,7 +264,7 @@ def format_check(check: dict[str, Any]) -> str:
     for scenario, kinds in check["summary"].items():
         for kind, figures in kinds.items():
             f = figures["all"]
-            who = {sim: ", ".join(f"{f[f'{sim}_{g}_crashed']:.2f} {g}" for g in GROUPS)
+            who = {sim: ", ".join(f"{f[f'{sim}_{g}_crashed']:.2f} {g}" for g in VEHICLE_GROUPS)
                    for sim in ("jax", "reference")}
             lines.append(f"  {scenario:<10} {kind:<8} return JAX {f['jax_return']:6.3f} / "
                          f"highway-env {f['reference_return']:6.3f} (same actions "
