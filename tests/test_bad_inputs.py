@@ -556,7 +556,8 @@ def test_layout_names_are_checked():
 
 
 # The retired commands (`train.moved`) and the commands that replace them.
-RETIRED = {"train.layout_yardstick": "python -m train.yardstick --layout"}
+RETIRED = {"train.layout_yardstick": "python -m train.yardstick --layout",
+           "train.layout_experiment": "python -m train.reproduce --layout paper two_by_two"}
 
 
 @pytest.mark.parametrize("module, pointer", RETIRED.items())

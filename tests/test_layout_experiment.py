@@ -1,5 +1,6 @@
-"""`python -m train.reproduce --layout NAME` and `python -m train.layout_experiment`: the
-writers on hand-made evaluations, the CLI's one-line errors, one tiny end-to-end run."""
+"""`python -m train.reproduce --layout NAME` (and `--layout A B ...`, the summary across
+layouts): the writers on hand-made evaluations, the CLI's one-line errors, one tiny end-to-end
+run."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 
 from benchmarks import layout_sweep
 from jaxmerge.layout import LAYOUTS
-from train import layout_experiment, layout_results, reproduce, stats
+from train import layout_results, reproduce, stats
 from train.dqn import build_parser, config_from_args, multi_agent
 
 # Two senders, two intents each: 4 cases.
@@ -122,7 +123,7 @@ def test_writers_make_every_file_and_the_summary(tmp_path):
     assert summary["cases"] == LABELS and summary["aggregate"]["case"] == "mean over cases"
 
     # The driver's summary over it, the paper's Table 1 row beside it.
-    line = layout_experiment.layout_line("two_by_two", summary)
+    line = layout_results.layout_line("two_by_two", summary)
     paper = {"aggregate": {**{f"{s}_{k}": 3.0 for s in ("sharing", "no_sharing") for k in
                               ("reward_mean", "reward_ci_low", "reward_ci_high")},
                            **{f"{s}_crash_pct{t}": 0.0 for s in ("sharing", "no_sharing")
@@ -133,8 +134,8 @@ def test_writers_make_every_file_and_the_summary(tmp_path):
              "rows": [{}] * 10}
     out = tmp_path / "summary"
     out.mkdir()
-    md = layout_experiment.write_summary(
-        out, [line], layout_experiment.paper_line(paper, tmp_path / "paper.json"))
+    md = layout_results.write_summary(
+        out, [line], layout_results.table1_line(paper, tmp_path / "paper.json"))
     assert "| paper (Table 1) |" in md and "+0.293" in md and "| two_by_two |" in md
     assert f"**{line['effect_reward_diff']:+.3f}" in md and "1.0 min" in md
     assert (out / "sharing_by_layout.png").stat().st_size > 0
@@ -156,21 +157,17 @@ def test_reproduce_rejects_bad_layout_arguments_in_one_line(argv, message, capsy
     assert err.count("\n") == 1 and message in err
 
 
-def test_driver_passes_the_highway_env_replay_settings_on():
-    args = layout_experiment.build_parser().parse_args(
-        ["--reference-seeds", "all", "--reference-starts", "2"])
-    argv = layout_experiment.reproduce_argv(args, "dense")
-    assert argv[argv.index("--reference-seeds") + 1] == "all"
-    assert argv[argv.index("--reference-starts") + 1] == "2" and "--no-reference" not in argv
-    default = layout_experiment.reproduce_argv(layout_experiment.build_parser().parse_args(
-        ["--no-reference"]), "dense")
-    assert "--reference-seeds" not in default and "--no-reference" in default
-
-
-def test_driver_rejects_an_unknown_layout(capsys, tmp_path):
-    assert layout_experiment.main(["--layouts", "nowhere", "--out", str(tmp_path)]) == 2
+@pytest.mark.parametrize("argv, message", [
+    (["--layout", "two_by_two", "nowhere"], "'nowhere' is not a layout"),
+    (["--layout", "two_by_two", "dense", "two_by_two"], "names a layout twice"),
+    (["--layout", "two_by_two", "dense", "--table1", "missing.json"], "no such file"),
+    (["--layout", "two_by_two", "--note", "a note"], "go with several --layout names"),
+])
+def test_the_sweep_over_layouts_rejects_bad_arguments_in_one_line(argv, message, capsys,
+                                                                   tmp_path):
+    assert reproduce.main([*argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "is not a layout" in err
+    assert err.count("\n") == 1 and message in err, err
 
 
 def test_paper_layout_runs_through_the_multi_agent_learner_only_when_asked():
@@ -180,11 +177,6 @@ def test_paper_layout_runs_through_the_multi_agent_learner_only_when_asked():
     assert multi_agent(args)
     config = config_from_args(args)
     assert (config.algorithm, config.layout, config.num_receivers) == ("mapqn", "paper", 1)
-    # The driver passes --multi-agent for the paper's layout, and only for it.
-    driver = layout_experiment.build_parser().parse_args([])
-    assert driver.layouts[0] == "paper"
-    assert "--multi-agent" in layout_experiment.reproduce_argv(driver, "paper")
-    assert "--multi-agent" not in layout_experiment.reproduce_argv(driver, "two_by_two")
 
 
 def test_set_changes_fields_of_the_learners_config():
@@ -249,12 +241,15 @@ def test_reproduce_layout_end_to_end(tmp_path, capsys):
                                "--out", str(again)]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and message in err, err
-    # The driver reads the finished folder.
-    assert layout_experiment.main(["--layouts", "two_by_two", "--from-runs",
-                                   "--out", str(tmp_path)]) == 0
+    # The sweep over layouts rebuilds each finished folder's tables (--from-run): paper has
+    # none here, so it stops there, and the summary has the layout finished before it.
+    assert reproduce.main(["--layout", "two_by_two", "paper", "--from-run", str(tmp_path),
+                           "--out", str(tmp_path), "--note", "paper: not trained here"]) == 2
+    assert "paper: exited with 2" in capsys.readouterr().err
     summary_md = (tmp_path / "summary.md").read_text()
-    assert "| two_by_two |" in summary_md
+    assert "| two_by_two |" in summary_md and "paper: not trained here" in summary_md
     assert "| two_by_two | sender 1 IDLE | 4 |" in summary_md  # the per-intent table
+    assert "`python -m train.reproduce --layout two_by_two`" in summary_md
 
 
 def test_tuning_table_reads_each_settings_folder(tmp_path):

@@ -26,6 +26,16 @@ results folder:
 Groups and the mean row are over seeds of each seed's mean over the cases (their crash
 shares' CIs are bootstraps over seeds: a seed's cases share its policy, so they are not
 independent trials). Every CI is `train.stats`'.
+
+Across layouts (`python -m train.reproduce --layout A B ...`), into the parent folder:
+
+    summary.md            per layout: the mean sharing effect over its cases (with minus
+                          without, 95 % bootstrap CI over seeds), the returns, receiver and
+                          any-vehicle crash rates with and without sharing, merge rates, the
+                          jittered starts' effect and the wall time; per sender and intent the
+                          sharing effect; the paper's Table 1 (`--table1`) beside them
+    summary.json          the same figures
+    sharing_by_layout.png the mean sharing effect per layout with its CI, Table 1's first
 """
 
 from __future__ import annotations
@@ -33,15 +43,16 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from jaxmerge.layout import VEHICLE_GROUPS
+from jaxmerge.layout import LAYOUTS, PAPER, VEHICLE_GROUPS
 from train import stats
 from train.evaluation import mean_se
-from train.run_folder import atomic_write
+from train.run_folder import atomic_write, strict_json
 
 SCENARIOS = ("sharing", "no_sharing")
 METRICS = ("return", "merged", "receiver_crash", "any_crash")
@@ -437,7 +448,7 @@ def write_layout_results(out: Path, evaluation: dict[str, Any], cases: list[tupl
     if metrics_csv is not None and metrics_csv.exists():
         scenario_learning_curves(out / "learning_curves.png", scenario_curves(metrics_csv),
                                  title=title)
-    atomic_write(out / "summary.json", json.dumps(_json_ready({
+    atomic_write(out / "summary.json", json.dumps(strict_json({
         **(extra or {}), "title": title, "status": status, "timing": timing,
         "cases": [r["case"] for r in rows], "rows": rows, "groups": groups,
         "aggregate": mean, "who_crashes": who, "reference": checked,
@@ -448,14 +459,159 @@ def write_layout_results(out: Path, evaluation: dict[str, Any], cases: list[tupl
     return text
 
 
-def _json_ready(value: Any) -> Any:
-    """NaN (an undefined CI) as null, numpy scalars as Python's: strict JSON."""
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_ready(value.tolist())
-    if isinstance(value, float | np.floating) and not np.isfinite(value):
-        return None
-    return value.item() if isinstance(value, np.generic) else value
+# ------------------------------------------------------------------------------ across layouts
+# `python -m train.reproduce --layout A B ...`: one line per layout (its summary.json's mean
+# row), the paper's Table 1 beside them, in summary.md, summary.json and sharing_by_layout.png.
+TABLE1_SUMMARIES = (Path("train/results/main-job-planner-20seeds/summary.json"),
+                    Path("train/results/summary.json"))
+
+
+def display_name(layout: str) -> str:
+    """A layout's name in the tables: the paper's, trained here by the multi-agent PQN, says so
+    (Table 1's row, from another learner, sits beside it)."""
+    return "paper (multi-agent PQN)" if layout == PAPER.name else layout
+
+
+def layout_line(name: str, summary: dict[str, Any]) -> dict[str, Any]:
+    """One layout's figures for the summary, from its train.reproduce --layout summary.json."""
+    layout, a = LAYOUTS[name], summary["aggregate"]
+    keys = [k for k in a if k.startswith(("sharing_", "no_sharing_", "effect_"))]
+    return {"layout": name, "senders": layout.num_senders, "receivers": layout.num_receivers,
+            "humans": layout.num_humans, "cases": len(summary["cases"]),
+            "seeds": summary.get("seeds_per_scenario"), "status": summary.get("status"),
+            "wall_s": summary.get("timing", {}).get("reproduce_wall_s",
+                                                    summary.get("timing", {}).get("wall_s")),
+            "title": summary.get("title"), **{k: a[k] for k in keys},
+            "intents": [{key: group.get(key) for key in INTENT_KEYS}
+                        for group in summary.get("groups", [])]}
+
+
+INTENT_KEYS = ("case", "cases", "effect_reward_diff", "effect_reward_diff_ci_low",
+               "effect_reward_diff_ci_high", "effect_p_better")
+
+
+def intent_markdown(lines: list[dict[str, Any]]) -> str:
+    """The sharing effect per sender and intent (each layout's summary.json "groups": the
+    cases in which that sender has that intent), one row per layout and group."""
+    out = ["| layout | sender, intent | cases | sharing effect [95% CI] | P(with > without) |",
+           "|---|---|---|---|---|"]
+    for line in lines:
+        for group in line.get("intents", []):
+            out.append(f"| {display_name(line['layout'])} | {group['case']} | "
+                       f"{group['cases']} | {_with_ci(group, 'effect_reward_diff', '+.3f')} | "
+                       f"{_num(group.get('effect_p_better'), '.2f')} |")
+    return "\n".join(out)
+
+
+def table1_line(summary: dict[str, Any], source: Path) -> dict[str, Any]:
+    """The paper layout's figures (Table 1's summary.json "aggregate": its crash share is the
+    receiver's; there is no any-vehicle crash share there)."""
+    a = summary["aggregate"]
+    line = {"layout": "paper (Table 1)", "senders": 1, "receivers": 1, "humans": 4,
+            "cases": len(summary["rows"]), "seeds": a.get("sharing_seeds"),
+            "source": str(source), "wall_s": summary.get("timing", {}).get("reproduce_wall_s")}
+    for name in ("sharing", "no_sharing"):
+        for key in ("reward_mean", "reward_ci_low", "reward_ci_high"):
+            line[f"{name}_{key}"] = a[f"{name}_{key}"]
+        for key in ("", "_ci_low", "_ci_high"):
+            line[f"{name}_receiver_crash_pct{key}"] = a[f"{name}_crash_pct{key}"]
+    for key in ("effect_reward_diff", "effect_p_better"):
+        for tail in ("", "_ci_low", "_ci_high"):
+            line[key + tail] = a.get(key + tail)
+    for tail in ("", "_ci_low", "_ci_high"):
+        line["effect_receiver_crash_pct_diff" + tail] = a.get("effect_crash_pct_diff" + tail)
+    return line
+
+
+def _num(value, fmt: str) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else format(value, fmt)
+
+
+def _with_ci(line: dict, key: str, fmt: str) -> str:
+    """"value [low, high]" of `key` and its `_ci_low/_ci_high` (of "x_reward_mean":
+    "x_reward_ci_low/high")."""
+    if line.get(key) is None:
+        return "n/a"
+    base = key.removesuffix("_mean")
+    return (f"{_num(line[key], fmt)} [{_num(line.get(base + '_ci_low'), fmt)}, "
+            f"{_num(line.get(base + '_ci_high'), fmt)}]")
+
+
+def summary_markdown(lines: list[dict[str, Any]]) -> str:
+    head = ["layout", "senders x receivers (humans)", "cases", "seeds per scenario",
+            "return per receiver with sharing [95% CI]", "without [95% CI]",
+            "**sharing effect** [95% CI]", "P(with > without)",
+            "receiver crash % with [CI]", "without [CI]",
+            "any-vehicle crash % with [CI]", "without [CI]", "merged % with / without",
+            "jittered effect [95% CI]", "wall time"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for line in lines:
+        merged = ("n/a" if "sharing_merge_pct" not in line else
+                  f"{line['sharing_merge_pct']:.1f} / {line['no_sharing_merge_pct']:.1f}")
+        wall = line.get("wall_s")
+        cells = [display_name(line["layout"]),
+                 f"{line['senders']} x {line['receivers']} ({line['humans']})",
+                 str(line["cases"]), str(line["seeds"]),
+                 _with_ci(line, "sharing_reward_mean", ".3f"),
+                 _with_ci(line, "no_sharing_reward_mean", ".3f"),
+                 f"**{_with_ci(line, 'effect_reward_diff', '+.3f')}**",
+                 _num(line.get("effect_p_better"), ".2f"),
+                 _with_ci(line, "sharing_receiver_crash_pct", ".1f"),
+                 _with_ci(line, "no_sharing_receiver_crash_pct", ".1f"),
+                 _with_ci(line, "sharing_any_crash_pct", ".1f"),
+                 _with_ci(line, "no_sharing_any_crash_pct", ".1f"), merged,
+                 _with_ci(line, "effect_jittered_reward_diff", "+.3f"),
+                 "n/a" if wall is None else f"{wall / 60:.1f} min"]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def write_summary(out: Path, layouts: list[dict[str, Any]], paper: dict[str, Any] | None,
+                  notes: Sequence[str] = ()) -> str:
+    """summary.md, summary.json and sharing_by_layout.png into `out`; returns summary.md."""
+    from train.plots import effect_bars
+
+    lines = ([paper] if paper is not None else []) + layouts
+    text = ["# Does intent sharing help as the traffic grows?", "",
+            "`python -m train.reproduce --layout " + " ".join(line["layout"] for line in layouts)
+            + "` (each layout's folder holds its table.md per senders' case). Figures over all "
+            "of a layout's senders' cases, on the nominal start: each seed's mean over the "
+            "cases, then the mean over seeds and its 95 % bootstrap CI (`train.stats`). "
+            "Sharing effect: return per receiver with minus without sharing. Crash %: the "
+            "mean over seeds of each seed's share of cases whose nominal episode had a "
+            "receiver crash (any-vehicle: any vehicle crashed), bootstrap CI over seeds.", "",
+            summary_markdown(lines), "",
+            "Per sender and intent (the cases in which that sender has that intent), nominal "
+            "start:", "", intent_markdown(layouts), ""]
+    if paper is not None:
+        text += [f"The paper's two-car case (first row) is Table 1's all-cases row "
+                 f"({paper['source']}: one receiver, its own learner and preset, not the "
+                 "multi-agent PQN), so it sits beside the layouts, not on the same footing; "
+                 "it has no any-vehicle crash figure.", ""]
+    text += [*notes]
+    atomic_write(out / "summary.md", "\n".join(text) + "\n")
+    atomic_write(out / "summary.json", json.dumps(strict_json(
+        {"layouts": layouts, "paper": paper}), indent=2) + "\n")
+    effect_bars(out / "sharing_by_layout.png", [display_name(line["layout"]) for line in lines],
+                np.array([np.nan if line.get("effect_reward_diff") is None
+                          else line["effect_reward_diff"] for line in lines], np.float64),
+                np.array([np.nan if line.get("effect_reward_diff_ci_low") is None
+                          else line["effect_reward_diff_ci_low"] for line in lines]),
+                np.array([np.nan if line.get("effect_reward_diff_ci_high") is None
+                          else line["effect_reward_diff_ci_high"] for line in lines]),
+                title="sharing effect on the return per receiver (with - without),\nmean "
+                      "over the senders' cases, 95 % bootstrap CI over seeds",
+                colours=(["tab:grey"] if paper is not None else [])
+                + ["tab:blue"] * len(layouts))
+    return "\n".join(text)
+
+
+def find_table1(path: Path | None) -> tuple[dict | None, Path | None]:
+    """(Table 1's summary.json, its path) from `path`, or the first of `TABLE1_SUMMARIES` that
+    exists (None, None if none does); OSError if a given `path` does not exist."""
+    for candidate in ([path] if path is not None else TABLE1_SUMMARIES):
+        if candidate.exists():
+            return json.loads(candidate.read_text()), candidate
+    if path is not None:
+        raise OSError(f"--table1 {path}: no such file")
+    return None, None

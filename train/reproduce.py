@@ -7,6 +7,7 @@
     python -m train.reproduce --out DIR --no-reference
     python -m train.reproduce --specialists         # and per intent, receivers trained on it alone
     python -m train.reproduce --layout two_by_two   # the same question on a multi-agent layout
+    python -m train.reproduce --layout paper two_by_two one_by_three dense   # and across them
 
 Trains every run (seeds x the two scenarios) together (`train.experiment`), evaluates them
 (`train.evaluation`: the nominal start as in the paper, jittered starts, and highway-env), then
@@ -38,6 +39,13 @@ case's nominal start and its first `--reference-starts` jittered ones), and writ
 `--out` (default `train/results/layouts/<NAME>/`) as `train.layout_results` describes:
 table.md, table.csv, summary.json, learning_curves.png, sharing_effect.png and training/.
 There is no yardstick or specialists there.
+
+`--layout A B ...` (several names) runs each so (the paper's two cars through the same
+multi-agent learner, as `--multi-agent`: the like-for-like two-car case) into `--out`/NAME
+(default `train/results/layouts/`), then writes the summary across them to `--out`
+(`train.layout_results`: summary.md, summary.json, sharing_by_layout.png; Table 1's
+summary.json beside them, `--table1`). `--from-run DIR` rebuilds every layout's tables from
+DIR/NAME/training and the summary, with no training.
 """
 
 from __future__ import annotations
@@ -78,8 +86,16 @@ from train.dqn import (
 from train.evaluation import CASE_LABELS, EvalConfig, mean_se
 from train.experiment import ExperimentConfig, learner_config, run_experiment, write_json
 from train.interrupts import stops_cleanly
+from train.layout_results import (
+    TABLE1_SUMMARIES,
+    find_table1,
+    layout_line,
+    table1_line,
+    write_layout_results,
+    write_summary,
+)
 from train.plots import table1_comparison
-from train.run_folder import RunFolderError, atomic_write, check_same_run
+from train.run_folder import RunFolderError, atomic_write, check_same_run, strict_json
 
 DEFAULT_OUT = Path("train/results")
 LAYOUT_OUT = Path("train/results/layouts")  # --layout NAME: LAYOUT_OUT / NAME
@@ -120,12 +136,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=None,
                         help=f"results folder (default: {DEFAULT_OUT}, with --layout NAME "
                              f"{LAYOUT_OUT}/NAME)")
-    parser.add_argument("--layout", default=SINGLE_AGENT_LAYOUT,
+    parser.add_argument("--layout", nargs="+", default=[SINGLE_AGENT_LAYOUT],
                         help="'paper' (the paper's Table 1) or a multi-agent layout of "
                              "jaxmerge.layout.LAYOUTS (" + ", ".join(
                                  name for name in LAYOUTS if name != SINGLE_AGENT_LAYOUT)
                              + "): the same question, its receivers trained by the "
-                             "multi-agent PQN ('mapqn' preset)")
+                             "multi-agent PQN ('mapqn' preset); several names: each of them "
+                             "so (the paper's too, as with --multi-agent) into --out/NAME, "
+                             "then the summary across them")
+    parser.add_argument("--table1", type=Path, default=None,
+                        help="with several --layout names: Table 1's summary.json, shown "
+                             "beside the layouts (default: the first of " + ", ".join(
+                                 str(p) for p in TABLE1_SUMMARIES) + " that exists)")
+    parser.add_argument("--note", action="append", default=[],
+                        help="with several --layout names: a line under summary.md's table "
+                             "(repeatable), e.g. which layouts were not run and why")
     parser.add_argument("--mixer", choices=mapqn_presets.MIXERS, default="independent",
                         help="with --layout: the multi-agent PQN's targets")
     add_multi_agent_argument(parser)
@@ -672,17 +697,6 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     atomic_write(path, text.getvalue())
 
 
-def _json_ready(value: Any) -> Any:
-    """NaN (an undefined CI) as null, so that summary.json is strict JSON."""
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, float | np.floating) and not np.isfinite(value):
-        return None
-    return value.item() if isinstance(value, np.generic) else value
-
-
 def write_results(out: Path, evaluation: dict[str, Any], title: str, seeds: int,
                   timing: dict[str, Any], status: str,
                   specialists: dict[str, Any] | None = None,
@@ -719,7 +733,7 @@ def write_results(out: Path, evaluation: dict[str, Any], title: str, seeds: int,
     paper = {f"{k}_{s}": np.array([r[f"paper_{k}_reward_{s}"] for r in rows])
              for k in ("sharing", "no_sharing") for s in ("mean", "se")}
     table1_comparison(out / "table1.png", CASE_LABELS, ours, paper, title=title)
-    atomic_write(out / "summary.json", json.dumps(_json_ready({
+    atomic_write(out / "summary.json", json.dumps(strict_json({
         "checks": verdict, "timing": timing, "rows": rows, "aggregate": aggregate,
         "statistics": {"confidence": stats.CONFIDENCE, "n_resamples": stats.N_RESAMPLES,
                        "seed": stats.SEED, "over": "seeds (runs) per scenario"},
@@ -774,9 +788,6 @@ def _previous_timing(out: Path) -> dict | None:
 
 def layout_main(args: argparse.Namespace, wall_start: float) -> int:
     """`--layout NAME`: train (or read `--from-run`), evaluate, write the layout's tables."""
-
-    from train.layout_results import write_layout_results
-
     log = lambda line: print(line, flush=True)  # noqa: E731
     out: Path = args.out or LAYOUT_OUT / args.layout
     try:
@@ -853,10 +864,54 @@ def layout_main(args: argparse.Namespace, wall_start: float) -> int:
     return 0 if status.startswith("complete") else 130
 
 
+def layouts_main(args: argparse.Namespace) -> int:
+    """`--layout A B ...`: each layout as `--layout NAME --multi-agent` into `--out`/NAME
+    (`--from-run DIR`: each from DIR/NAME/training), in order, then the summary across them
+    into `--out` (default `LAYOUT_OUT`). A layout that fails or is interrupted stops the
+    sweep; the summary then has the layouts finished before it."""
+    out: Path = args.out or LAYOUT_OUT
+    try:
+        for name in args.layout:
+            if name not in LAYOUTS:
+                raise ValueError(f"--layout {name!r} is not a layout; choose from "
+                                 f"{', '.join(LAYOUTS)}")
+        if len(set(args.layout)) < len(args.layout):
+            raise ValueError(f"--layout names a layout twice: {' '.join(args.layout)}")
+        table1, table1_path = find_table1(args.table1)
+        check_writable(out)
+    except (ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    lines, code = [], 0
+    for name in args.layout:
+        one = argparse.Namespace(**{
+            **vars(args), "layout": name, "out": out / name, "multi_agent": True,
+            "from_run": None if args.from_run is None else args.from_run / name / "training"})
+        print(f"=== {name}", flush=True)
+        code = layout_main(one, time.perf_counter())
+        if code != 0:
+            print(f"{name}: exited with {code}; the summary has the layouts finished before "
+                  "it", file=sys.stderr)
+            break
+        lines.append(layout_line(name, json.loads((out / name / "summary.json").read_text())))
+    if not lines:
+        return code or 2
+    paper = None if table1 is None else table1_line(table1, table1_path)
+    print(write_summary(out, lines, paper, [f"{note}\n" for note in args.note]))
+    print(f"wrote {out / 'summary.md'}, summary.json, sharing_by_layout.png")
+    return code
+
+
 @stops_cleanly
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     wall_start = time.perf_counter()
+    if len(args.layout) > 1:
+        return layouts_main(args)
+    if args.table1 is not None or args.note:
+        print("error: --table1 and --note go with several --layout names", file=sys.stderr)
+        return 2
+    args.layout = args.layout[0]
     try:
         layout_run = multi_agent(args)
     except ValueError as error:

@@ -80,6 +80,20 @@ def as_json(value: Any) -> Any:
     return json.loads(json.dumps(value, default=_json_default))
 
 
+def strict_json(value: Any) -> Any:
+    """`value` with NaN and infinities (an undefined CI) as None and numpy scalars and arrays
+    as Python's: what strict JSON (`json.dumps(..., allow_nan=False)`) accepts."""
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return strict_json(value.tolist())
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return None
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def _json_default(value):
     if isinstance(value, np.generic):
         return value.item()
