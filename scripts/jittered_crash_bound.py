@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
-from jaxmerge.planning import SearchConfig, movers_arg, plan_each, replay
+from jaxmerge.planning import SearchConfig, merged_crash_free, movers_arg, plan_each, replay
 from train.agents.mapqn.evaluate import MultiAgentEvaluator
 from train.agents.mapqn.train import Trainer
 from train.batched import stack_trees
@@ -62,8 +62,7 @@ def solvable(evaluator: MultiAgentEvaluator, pairs: np.ndarray, width: int,
     states = start(evaluator.jittered_keys(pairs), intents[pairs[:, 0]],
                    triggers[pairs[:, 0]], env.default_params)[1]
     plans = plan_each(env.layout, states, SearchConfig(width=width), movers)
-    episodes = replay(env, states, plans.receiver_actions[:, 0])
-    return np.asarray(episodes["merged"]) & ~np.asarray(episodes["crashed"])
+    return merged_crash_free(replay(env, states, plans.receiver_actions[:, 0]))
 
 
 def crash_bound(crashed: np.ndarray, runs: list[dict], pairs: np.ndarray,

@@ -162,6 +162,7 @@ def test_reproduce_rejects_bad_layout_arguments_in_one_line(argv, message, capsy
     (["--layout", "two_by_two", "dense", "two_by_two"], "names a layout twice"),
     (["--layout", "two_by_two", "dense", "--table1", "missing.json"], "no such file"),
     (["--layout", "two_by_two", "--note", "a note"], "go with several --layout names"),
+    (["--layout", "two_by_two", "dense", "--evaluate-run", "x"], "give one --layout"),
 ])
 def test_the_sweep_over_layouts_rejects_bad_arguments_in_one_line(argv, message, capsys,
                                                                    tmp_path):

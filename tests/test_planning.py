@@ -206,3 +206,21 @@ def test_kept_levels_come_from_a_yardstick_of_the_same_starts(tmp_path):
         previous_levels(path, argparse.Namespace(starts=100, seed=5, layout="paper"), ["case"])
     with pytest.raises(ValueError, match="layout 'paper'"):
         previous_levels(path, argparse.Namespace(starts=3, seed=5, layout="dense"), ["case"])
+
+
+def test_yardstick_md_counts_the_crash_free_policies():
+    # `train.yardstick`'s table from hand-made level results (no search), with each level's
+    # replay check: how many episodes merge every receiver crash-free.
+    from jaxmerge.layout import PAPER_SINGLE
+    from train.yardstick import markdown, summarise
+
+    returns = {"case": 3.0, "intent": 2.5, "none": 2.0}
+    summary = summarise({level: {"returns": np.full((1, 10), value)}
+                         for level, value in returns.items()}, PAPER_SINGLE)
+    checks = {level: {"merged_crash_free": count, "episodes": 10}
+              for level, count in (("case", 10), ("intent", 9), ("none", 7))}
+    text = markdown(summary, 0, checks)
+    assert "| mean over the 10 cases, nominal | 3.00 | 2.50 | 2.00 | 0.50 |" in text
+    assert "V_case 10/10, V_intent 9/10, V_none 7/10." in text
+    assert "crash-free" not in markdown(summary, 0, {"case": {"jax_max_abs_diff": 0.0}})
+

@@ -877,6 +877,8 @@ def layouts_main(args: argparse.Namespace) -> int:
                                  f"{', '.join(LAYOUTS)}")
         if len(set(args.layout)) < len(args.layout):
             raise ValueError(f"--layout names a layout twice: {' '.join(args.layout)}")
+        if args.evaluate_run is not None:
+            raise ValueError("--evaluate-run evaluates one layout's folder: give one --layout")
         table1, table1_path = find_table1(args.table1)
         check_writable(out)
     except (ValueError, OSError) as error:

@@ -158,10 +158,9 @@ def check_replays(planner: planning.Planner, level_results: dict[str, dict], sta
         actions = actions.reshape(-1, *actions.shape[2:])  # (P x C, H, K)
         replayed = planning.replay(planner.env, flat_states, actions)
         jax_returns = np.asarray(replayed["return"]).reshape(result["returns"].shape)
-        merged_crash_free = np.asarray(replayed["merged"]) & ~np.asarray(replayed["crashed"])
         check = {"jax_max_abs_diff": float(np.max(np.abs(jax_returns - result["returns"]))),
                  "crashes": int(np.asarray(replayed["crashed"]).sum()),
-                 "merged_crash_free": int(merged_crash_free.sum()),
+                 "merged_crash_free": int(planning.merged_crash_free(replayed).sum()),
                  "episodes": int(jax_returns.size)}
         if reference_starts:
             n = min(reference_starts, len(starts))

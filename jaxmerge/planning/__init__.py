@@ -16,7 +16,13 @@ The names most callers need are here: `from jaxmerge import planning; planning.P
 """
 
 from jaxmerge.planning.information import LEVELS, Group, Schedule, information_partition
-from jaxmerge.planning.replay import open_loop_guide, open_loop_scores, reference_replay, replay
+from jaxmerge.planning.replay import (
+    merged_crash_free,
+    open_loop_guide,
+    open_loop_scores,
+    reference_replay,
+    replay,
+)
 from jaxmerge.planning.search import (
     LEVEL_CONFIGS,
     REFINE_CONFIGS,
@@ -33,6 +39,6 @@ from jaxmerge.planning.starts import case_episodes, jittered_starts, start_state
 __all__ = [
     "LEVELS", "LEVEL_CONFIGS", "REFINE_CONFIGS", "Group", "Planner", "Schedule", "SearchConfig",
     "SearchResult", "case_episodes", "information_partition", "jittered_starts",
-    "joint_actions", "movers_arg", "open_loop_guide", "open_loop_scores", "plan_each",
-    "reference_replay", "replay", "search_starts", "start_states",
+    "joint_actions", "merged_crash_free", "movers_arg", "open_loop_guide", "open_loop_scores",
+    "plan_each", "reference_replay", "replay", "search_starts", "start_states",
 ]

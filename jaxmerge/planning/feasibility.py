@@ -63,7 +63,7 @@ import numpy as np
 from jaxmerge import scenario as sc
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import PAPER, Layout, case_label
-from jaxmerge.planning.replay import replay
+from jaxmerge.planning.replay import merged_crash_free, replay
 from jaxmerge.planning.search import SearchConfig, plan_each
 from jaxmerge.planning.starts import start_states
 from jaxmerge.reference import IntentMergeEnv
@@ -555,8 +555,7 @@ def planned_merges(layout: Layout, width: int = 8, movers: int | None = None
     states = jax.tree.map(lambda x: x[0], start_states(env, [layout.nominal()],
                                                        range(len(layout.cases))))
     plans = plan_each(layout, states, SearchConfig(width=width), movers)
-    episodes = replay(env, states, plans.receiver_actions[:, 0])
-    ok = np.asarray(episodes["merged"]) & ~np.asarray(episodes["crashed"])
+    ok = merged_crash_free(replay(env, states, plans.receiver_actions[:, 0]))
     return {case_label(case): {
         "return_per_receiver": float(plans.value[i]) / layout.num_receivers,
         "merged_crash_free": bool(ok[i])}

@@ -94,6 +94,12 @@ def reference_replay(layout: Layout, episodes: Sequence[Episode], actions
     return {name: np.asarray(values) for name, values in out.items()}
 
 
+def merged_crash_free(episodes: dict) -> np.ndarray:
+    """(N,) bool from `replay`'s or `reference_replay`'s episodes: every receiver merged and
+    none crashed."""
+    return np.asarray(episodes["merged"]) & ~np.asarray(episodes["crashed"])
+
+
 def open_loop_scores(env: MultiAgentMerge, states: EnvState,
                      plans: Sequence[Sequence[int]]) -> np.ndarray:
     """(n_plans, C) each open-loop plan's team return in each case from one start (states

@@ -635,7 +635,6 @@ class Planner:
             fullest_room=float(out["fullest_room"]), steps=int(out["steps"]))
 
 
-
 def plan_each(layout: Layout | str, states: EnvState, config: SearchConfig = SearchConfig(),
               movers: int | None = None) -> SearchResult:
     """Case-known plans of B states, each searched on its own: the "case" level with every
