@@ -109,9 +109,10 @@ from jaxmerge.env import MultiAgentMerge
 from jaxmerge.jaxmarl_env import MergeMARL
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.state import EnvParams
-from train.agents.mapqn.evaluate import EVAL_SEED, evaluate_runs
+from train.agents.mapqn.evaluate import evaluate_runs
 from train.agents.mapqn.losses import greedy_actions
 from train.batched import stack_trees
+from train.episodes import EVAL_SEED
 
 UPSTREAM_SCRIPT = Path("baselines/IPPO/ippo_ff_mpe.py")
 UPSTREAM_CONFIG = Path("baselines/IPPO/config/ippo_ff_mpe.yaml")

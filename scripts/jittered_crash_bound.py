@@ -2,15 +2,14 @@
 
     python scripts/jittered_crash_bound.py train/results/layouts/two_by_two [--width 32]
 
-Needs the folder's training/checkpoint.msgpack (written by `python -m train.reproduce
---layout NAME`; not in git, so run this where the runs were trained). It plays the runs'
-greedy policies again on the evaluator's jittered starts (`train.agents.mapqn.evaluate.
-MultiAgentEvaluator`, the folder's eval.json's number of starts, the same keys), and for every start
-(case, start) on which some run's receiver crashed it plans that start with
-`jaxmerge.planning.plan_each`: the receivers' joint beam search with the senders' case known
-(the cooperative ceiling of docs/yardstick.md). A crash on a start where the plan found does
-not merge every receiver crash-free is one no policy is shown to avoid; the others are the
-learner's own.
+Needs the folder's training/checkpoint.msgpack (written by `python -m train.reproduce --layout
+NAME`; not in git, so run this where the runs were trained). It plays the runs' greedy policies
+again on the evaluator's jittered starts (`train.episodes.Evaluator`, the folder's eval.json's
+number of starts, the same keys), and for every start (case, start) on which some run's
+receiver crashed it plans that start with `jaxmerge.planning.plan_each`: the receivers' joint
+beam search with the senders' case known (the cooperative ceiling of docs/yardstick.md). A
+crash on a start where the plan found does not merge every receiver crash-free is one no policy
+is shown to avoid; the others are the learner's own.
 
 Prints, per scenario and receiver, the share of jittered episodes in which it crashed, over
 all of them and over the starts the planner solved only, and writes `--out` (JSON; default:
@@ -31,32 +30,32 @@ import numpy as np
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
 from jaxmerge.planning import SearchConfig, merged_crash_free, movers_arg, plan_each, replay
-from train.agents.mapqn.evaluate import MultiAgentEvaluator
 from train.agents.mapqn.train import Trainer
 from train.batched import stack_trees
 from train.checkpoint import load_checkpoint
+from train.episodes import Evaluator
 from train.experiment import default_run_params
 
 
-def jittered_crashes(folder: Path) -> tuple[MultiAgentEvaluator, list[dict], np.ndarray]:
+def jittered_crashes(folder: Path) -> tuple[Evaluator, list[dict], np.ndarray]:
     """(the evaluator, the runs, (R, C, n, K) bool: receiver k crashed in run r's jittered
     episode (c, s)) of a layout folder's checkpoint, with eval.json's number of starts."""
     checkpoint = load_checkpoint(folder / "training" / "checkpoint.msgpack")
     evaluation = json.loads((folder / "training" / "eval.json").read_text())
     env = MultiAgentMerge(LAYOUTS[checkpoint.config.layout])
-    evaluator = MultiAgentEvaluator(Trainer(checkpoint.config, env), evaluation["num_starts"],
-                          evaluation["seed"])
+    evaluator = Evaluator(env, Trainer(checkpoint.config, env).greedy_policy,
+                          evaluation["num_starts"], evaluation["seed"])
     runs = list(checkpoint.runs)
     env_params = stack_trees([default_run_params(env, run) for run in runs])
     _, jittered = evaluator(checkpoint.params, env_params)
     return evaluator, runs, np.asarray(jittered["crashed"], bool)
 
 
-def solvable(evaluator: MultiAgentEvaluator, pairs: np.ndarray, width: int,
+def solvable(evaluator: Evaluator, pairs: np.ndarray, width: int,
              movers: int | None) -> np.ndarray:
     """(P,) bool: from the jittered start of each (case, start) pair, the receivers' joint
     plan with the case known (`planning.plan_each`) merges every receiver crash-free."""
-    env = evaluator.trainer.env
+    env = evaluator.env
     intents, triggers = env.layout.case_arrays()
     start = jax.jit(jax.vmap(env.jittered_start, in_axes=(0, 0, 0, None)))
     states = start(evaluator.jittered_keys(pairs), intents[pairs[:, 0]],
@@ -103,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     labels = evaluator.labels
-    result = {"folder": str(args.folder), "layout": evaluator.trainer.env.layout.name,
+    result = {"folder": str(args.folder), "layout": evaluator.env.layout.name,
               "width": args.width, "movers": args.movers or "all",
               "num_starts": evaluator.num_starts, "date": time.strftime("%Y-%m-%d %H:%M"),
               "seconds": time.perf_counter() - start_time,

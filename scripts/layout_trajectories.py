@@ -7,14 +7,13 @@ beside without.
 
 Reads the checkpoint of a `python -m train.reproduce --layout NAME` folder (training/
 checkpoint.msgpack: every run's Q-network, with its seed and scenario; not in git, so run this
-where the runs were trained), plays one seed's greedy policies (`train.agents.mapqn.evaluate.
-greedy_episode`, as the evaluation plays them) from each case's nominal start in the JAX
-simulator, and draws each whole episode with past positions faded (`jaxmerge.render`):
-receivers green, senders yellow, humans blue, a crashed vehicle red. One row per case, the run
-trained with sharing on the left, the one without on the right; each title gives the
-receivers' returns and whether they merged. Writes `--out` (default: the folder's
-trajectories.png).
-"""
+where the runs were trained), plays one seed's greedy policies
+(`train.episodes.greedy_episode`, as the evaluation plays them) from each case's nominal start
+in the JAX simulator, and draws each whole episode with past positions faded
+(`jaxmerge.render`): receivers green, senders yellow, humans blue, a crashed vehicle red. One
+row per case, the run trained with sharing on the left, the one without on the right; each
+title gives the receivers' returns and whether they merged. Writes `--out` (default: the
+folder's trajectories.png). """
 
 from __future__ import annotations
 
@@ -28,9 +27,9 @@ import numpy as np
 from jaxmerge import render
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS, case_label
-from train.agents.mapqn.evaluate import greedy_episode, layout_cases
 from train.agents.mapqn.train import Trainer
 from train.checkpoint import load_checkpoint
+from train.episodes import greedy_episode
 
 
 def default_cases(labels: list[str]) -> list[str]:
@@ -74,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     layout = LAYOUTS[checkpoint.config.layout]
     env = MultiAgentMerge(layout)
     trainer = Trainer(checkpoint.config, env)
-    labels, _, _ = layout_cases(layout)
+    labels = [case_label(case) for case in layout.cases]
     cases = args.cases or default_cases(labels)
     unknown = [label for label in cases if label not in labels]
     seeds = sorted({run["seed"] for run in checkpoint.runs})
@@ -85,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown case {unknown[0]!r}" if unknown else
               f"error: no pair of runs with seed {seed} (seeds: {seeds})", file=sys.stderr)
         return 2
-    play = jax.jit(lambda params, obs, state: greedy_episode(trainer, params, obs, state,
-                                                             record=True))
+    play = jax.jit(lambda params, obs, state: greedy_episode(
+        env, trainer.greedy_policy, params, obs, state, record=True))
     rows = []
     for label in cases:
         row = []

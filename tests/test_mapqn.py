@@ -20,18 +20,13 @@ from test_pqn import lambda_returns_by_loop, leaves_equal, run_slice
 from jaxmerge import scenario as sc
 from train import agents, dqn
 from train.agents.mapqn.config import MAPQNConfig
-from train.agents.mapqn.evaluate import (
-    PER_EPISODE,
-    PER_RECEIVER,
-    MultiAgentEvaluator,
-    greedy_episode,
-    summarise,
-)
+from train.agents.mapqn.evaluate import summarise
 from train.agents.mapqn.losses import mixed_loss, mixed_targets
 from train.agents.mapqn.reference import policy_inputs, reference_episodes
 from train.agents.mapqn.train import Trainer, make_train
 from train.batched import stack_trees
 from train.checkpoint import load_checkpoint
+from train.episodes import PER_EPISODE, PER_RECEIVER, Evaluator, available_actions, greedy_episode
 
 TINY = MAPQNConfig(layout="two_by_two", hidden_sizes=(32, 32), n_envs=16, rollout_steps=4,
                    num_iterations=3, epochs=1, minibatches=2, replay_rollouts=2)
@@ -217,7 +212,7 @@ def test_same_seed_same_result_different_seeds_differ(tiny):
 def tiny_evaluation(tiny):
     """The tiny runs' greedy evaluation: (evaluator, nominal, jittered), 1 jittered start."""
     trainer, _, _, env_params, state, _ = tiny
-    evaluator = MultiAgentEvaluator(trainer, num_starts=1)
+    evaluator = Evaluator(trainer.env, trainer.greedy_policy, num_starts=1)
     return (evaluator, *evaluator(state.params, env_params))
 
 
@@ -264,7 +259,8 @@ def test_a_recorded_episode_is_the_evaluated_one_with_its_vehicles(tiny, tiny_ev
     case = 26  # a case whose untrained receivers crash or not: the figures must agree
     names, triggers = zip(*evaluator.cases[case], strict=True)
     obs, start = trainer.env.reset_to(layout.nominal(names, triggers, True))
-    episode = jax.device_get(greedy_episode(trainer, params, obs, start, record=True))
+    episode = jax.device_get(greedy_episode(trainer.env, trainer.greedy_policy, params, obs,
+                                            start, record=True))
     np.testing.assert_array_equal(episode["return"], nominal["return"][0, case])
     np.testing.assert_array_equal(episode["actions"], nominal["actions"][0, case])
     path, n = episode["trajectory"], layout.num_vehicles
@@ -295,8 +291,8 @@ def test_policy_sees_in_highway_env_what_it_sees_in_jax(tiny, tiny_evaluation):
         episodes = evaluator.start_episodes(sharing, num_starts=1)
         for c in REPLAYED_CASES:
             for episode in episodes[c]:
-                obs, info = reference.reset(options={"episode": episode})
-                inputs, mask = policy_inputs(obs, info["avail_actions"], env.obs_shape)
+                obs, _ = reference.reset(options={"episode": episode})
+                inputs, mask = policy_inputs(obs, env.obs_shape), available_actions(reference)
                 want, state = env.reset_to(episode)
                 np.testing.assert_allclose(inputs, want, atol=1e-6)
                 np.testing.assert_array_equal(mask, env.avail_actions(state))
@@ -304,7 +300,7 @@ def test_policy_sees_in_highway_env_what_it_sees_in_jax(tiny, tiny_evaluation):
                 filled += bool(inputs[..., 5:].any())
     assert filled == 2 * len(REPLAYED_CASES)  # with sharing, a sender's row carries its intent
     with pytest.raises(ValueError, match=r"trained on \(5, 9\)"):
-        policy_inputs(obs, info["avail_actions"], (5, 9))
+        policy_inputs(obs, (5, 9))
     reference.close()
 
 

@@ -18,7 +18,7 @@ from train.agents.pqn.config import PQNConfig
 from train.agents.pqn.losses import q_lambda_targets
 from train.agents.pqn.train import Hyper, Trainer, make_train
 from train.batched import stack_trees
-from train.evaluation import greedy_episode
+from train.episodes import greedy_gymnax_episode
 
 CONFIG = PQNConfig(hidden_sizes=(32, 32), n_envs=8, rollout_steps=4, num_iterations=120,
                    epochs=2, minibatches=2, learning_rate=3e-3, learning_rate_final=0.0,
@@ -207,7 +207,7 @@ def test_it_learns_the_chain(env, trained):
         run_params = run_slice(state.result_params, run)
         for start in (0, 1):
             obs, env_state = env.reset_case(jax.random.key(0), start, params)
-            episode = greedy_episode(env, trainer.apply, run_params, obs, env_state, params,
+            episode = greedy_gymnax_episode(env, trainer.apply, run_params, obs, env_state, params,
                                      jax.random.key(1), 12)
             assert bool(episode["merged"]) and not bool(episode["crashed"])  # reached the goal
             assert int(episode["length"]) == LENGTH - 1 - start

@@ -1,5 +1,6 @@
-"""`train.evaluation.reference_episodes` (evaluation (c)) shares highway-env's steps between
-runs whose greedy actions agree; each run must still get exactly what a run of its own gets.
+"""`train.evaluation.reference_episodes` (evaluation (c), through `train.episodes.replay_greedy`)
+shares highway-env's steps between runs whose greedy actions agree; each run must still get
+exactly what a run of its own gets.
 
 A handful of small random-init Q-networks on 2 cases, the two scenarios mixed: some runs share
 parameters, two of different random inits act alike, and one is another with an output bias
@@ -41,7 +42,9 @@ def per_run_episodes(params, sharing, max_steps: int, cases: int) -> dict[str, n
                 out["actions"][r, c, t] = action
                 out["crashed"][r, c] |= bool(info["crashed"])
                 if terminated or truncated:
-                    out["merged"][r, c] = bool(info["merged"])
+                    # Merge success: on the highway at the end, not crashed.
+                    out["merged"][r, c] = (sc.LANE_ID[env.vehicle.lane_index]
+                                           in sc.HIGHWAY_LANE_IDS) and not info["crashed"]
                     break
     env.close()
     return out

@@ -26,7 +26,7 @@ from train import dqn, interrupts
 from train import reproduce as rep
 from train.agents.dqn.config import DQNConfig
 from train.checkpoint import CheckpointError, load_checkpoint
-from train.evaluation import nominal_starts, reference_episodes
+from train.evaluation import CASE_LABELS, Evaluator, reference_episodes
 from train.experiment import read_learner_config, run_experiment
 
 N_ENVS = 16  # PQN's preset at 16 envs: rollouts of 16 steps (256 transitions per iteration)
@@ -147,16 +147,20 @@ def test_preempted_main_job_resumes_to_the_same_numbers(cli_run, tmp_path):
 
 
 def test_nominal_starts_are_the_scenarios_nominal_starts():
-    """The evaluation starts nominal episodes with `reset_case` and jitter off, compiled; it
-    must be `reset_to(Scenario.nominal(...))` exactly."""
+    """`reset_case` with jitter off, compiled, is `reset_to(Scenario.nominal(...))` exactly;
+    and the evaluation plays the paper's cases in `CASES` order (its labels)."""
     env = jaxmerge.IntentMerge()
+    evaluator = Evaluator(env, lambda params, obs: obs[..., :len(sc.ACTIONS)])
+    assert evaluator.episodes.labels == list(CASE_LABELS)
     reset = jax.jit(jax.vmap(env.reset_case, in_axes=(0, 0, None)))
     for sharing in (True, False):
         params = env.default_params.replace(sharing=jnp.asarray(sharing),
                                             jitter=jnp.asarray(False))
         keys = jax.random.split(jax.random.key(sharing), len(sc.CASES))
         compiled = reset(keys, jnp.arange(len(sc.CASES)), params)
-        host = nominal_starts(env, sharing)
+        host = jax.tree.map(lambda *xs: jnp.stack(xs), *[
+            env.reset_to(sc.Scenario.nominal(intent, trigger, sharing))
+            for intent, trigger in sc.CASES])
         for a, b in zip(jax.tree.leaves(compiled), jax.tree.leaves(host), strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 

@@ -13,7 +13,7 @@ from test_train_toy_env import LENGTH, MAX_STEPS, TRAP, ChainEnv
 from train.agents.dqn.config import DQNConfig
 from train.agents.dqn.train import Hyper, Trainer, learning_rate_at, make_train
 from train.batched import stack_trees
-from train.evaluation import greedy_episode
+from train.episodes import greedy_gymnax_episode
 
 CONFIG = DQNConfig(hidden_sizes=(64, 64), learning_rate=1e-3, buffer_size=2000,
                    learning_starts=200, batch_size=32, gamma=0.95, train_freq=1,
@@ -264,7 +264,7 @@ def test_it_learns_the_chain(env, trained):
     @jax.jit
     def evaluate(params, keys):
         obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, env.default_params)
-        return jax.vmap(lambda o, s, k: greedy_episode(env, trainer.apply, params, o, s,
+        return jax.vmap(lambda o, s, k: greedy_gymnax_episode(env, trainer.apply, params, o, s,
                                                        env.default_params, k, MAX_STEPS))(
             obs, st, keys)
 

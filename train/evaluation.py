@@ -15,14 +15,15 @@ Three evaluations of the same policies (every run: a seed in a scenario):
     between the two simulators' rewards.
 
 The greedy policy is argmax_a Q(obs, a) (SB3's `predict(deterministic=True)`). An episode lasts
-until it terminates or is truncated (`MAX_EPISODE_STEPS` policy steps at most).
+until it terminates or is truncated (`MAX_EPISODE_STEPS` policy steps at most). Every episode is
+played and counted by `train.episodes`, the paper's receiver as the one receiver of
+`layout.PAPER_SINGLE` (a layout's evaluation uses the same module with K receivers): "merged"
+is a merge success, on the highway at the end and not crashed.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import hashlib
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -32,6 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
+from jaxmerge.layout import PAPER_SINGLE
+from train import episodes
 from train.networks import numpy_q_values
 
 CASE_LABELS = tuple(name if trigger is None else f"{name}@{trigger:g}"
@@ -46,68 +49,43 @@ class EvalConfig:
         reference_seeds: run (c) for the runs of the first this many seeds (in increasing
             order) of each scenario; None: every run. highway-env steps ~20 ms each, so (c)
             costs ~2 s per run whose policy acts unlike the others' (40 runs: ~90 s).
-        seed: seed of the jittered starts and the env step keys (apart from training's).
+        seed: seed of the jittered starts (`episodes.jittered_start_keys`; apart from
+            training's).
         max_steps: policy steps per episode at most (the env truncates there).
     """
 
     num_starts: int = 100
     reference: bool = True
     reference_seeds: int | None = None
-    seed: int = 20230
+    seed: int = episodes.EVAL_SEED
     max_steps: int = sc.MAX_EPISODE_STEPS
 
 
-def greedy_episode(env, apply_fn: Callable, params, obs, state, env_params, key,
-                   max_steps: int, sender: bool = False) -> dict[str, jax.Array]:
-    """One greedy episode from (obs, state) in the JAX env (unbatched; vmap it).
-
-    Returns:
-        {"return": () float, "length": () int32, "crashed": () bool, "merged": () bool,
-         "actions": (max_steps,) int32, -1 after the episode's end}; with `sender`, also AV 2's
-        "sender_return" () float (the sum of `info["sender_reward"]`) and "sender_crashed"
-        () bool (`info["av2_crashed"]` at any step of the episode).
-    """
-
-    def body(carry, step_key):
-        obs, state, alive, totals = carry
-        action = jnp.argmax(apply_fn(params, obs), axis=-1).astype(jnp.int32)
-        next_obs, next_state, reward, terminated, truncated, info = env.step(
-            step_key, state, action, env_params)
-        done = terminated | truncated
-        totals = dict(totals, **{
-            "return": totals["return"] + jnp.where(alive, reward, 0.0),
-            "length": totals["length"] + alive.astype(jnp.int32),
-            "crashed": totals["crashed"] | (alive & info["crashed"]),
-            "merged": totals["merged"] | (alive & done & info["episode_merged"])})
-        if sender:
-            totals["sender_return"] = totals["sender_return"] + jnp.where(
-                alive, info["sender_reward"], 0.0)
-            totals["sender_crashed"] = totals["sender_crashed"] | (alive & info["av2_crashed"])
-        recorded = jnp.where(alive, action, -1)
-        return (next_obs, next_state, alive & ~done, totals), recorded
-
-    totals = {"return": jnp.zeros((), jnp.float32), "length": jnp.zeros((), jnp.int32),
-              "crashed": jnp.asarray(False), "merged": jnp.asarray(False)}
-    if sender:
-        totals.update(sender_return=jnp.zeros((), jnp.float32), sender_crashed=jnp.asarray(False))
-    (_, _, _, totals), actions = jax.lax.scan(
-        body, (obs, state, jnp.asarray(True), totals), jax.random.split(key, max_steps))
-    return {**totals, "actions": actions}
+def q_policy(apply_fn: Callable) -> Callable:
+    """The paper's receiver as a `train.episodes` policy: argmax_a Q(obs, a) over (1, obs_dim)
+    observations (every action available to it, as in the paper)."""
+    return lambda params, obs, avail: jnp.argmax(apply_fn(params, obs), axis=-1)
 
 
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+def host_q_policy(q_values: Callable) -> Callable:
+    """`q_policy` on the host for `episodes.replay_greedy`: `q_values(params, obs (obs_dim,))
+    -> (num_actions,)`."""
+    return lambda params, obs, avail: [int(np.argmax(q_values(params, obs)))]
 
 
-def nominal_starts(env, sharing: bool):
-    """(obs (10, obs_dim), states (10, ...)): the nominal start of every case."""
-    starts = [env.reset_to(sc.Scenario.nominal(intent, trigger, sharing))
-              for intent, trigger in sc.CASES]
-    return _stack([o for o, _ in starts]), _stack([s for _, s in starts])
+def _one_receiver(figures: dict | None) -> dict | None:
+    """`train.episodes` figures of the paper's one receiver: (..., 1) -> (...), "actions"
+    (..., T, 1) int8 -> (..., T) int32; the per-episode figures a layout adds are dropped."""
+    if figures is None:
+        return None
+    out = {key: figures[key][..., 0] for key in ("return", "length", "crashed", "merged")}
+    out["actions"] = figures["actions"][..., 0].astype(np.int32)
+    return out
 
 
 class Evaluator:
-    """(a) and (b) of R runs in one compiled call.
+    """(a) and (b) of R runs in one compiled call: `train.episodes.Evaluator` on the paper's
+    layout (`env.env`) with the Q-network's greedy policy.
 
     Args:
         env: the JAX env (`jaxmerge.IntentMerge()`).
@@ -116,47 +94,14 @@ class Evaluator:
     """
 
     def __init__(self, env, apply_fn: Callable, config: EvalConfig = EvalConfig()):
-        self.env, self.apply_fn, self.config = env, apply_fn, config
-        nominal_key, jitter_key = jax.random.split(jax.random.key(config.seed))
-        num_cases, n = len(sc.CASES), config.num_starts
-        reset_key, step_key = jax.random.split(jitter_key)
-        nominal_reset_key, nominal_step_key = jax.random.split(nominal_key)
-        # The nominal starts and the jittered ones are one batch of episodes (one copy of the
-        # env's step in the compiled program, not two): episode i has its own `jitter` flag.
-        # The jittered starts are the same for every run (common random numbers).
-        episode_cases = jnp.concatenate([jnp.arange(num_cases, dtype=jnp.int32),
-                                         jnp.repeat(jnp.arange(num_cases, dtype=jnp.int32), n)])
-        episode_jitter = jnp.concatenate([jnp.zeros(num_cases, bool),
-                                          jnp.ones(num_cases * n, bool)])
-        episode_reset_keys = jnp.concatenate([jax.random.split(nominal_reset_key, num_cases),
-                                              jax.random.split(reset_key, num_cases * n)])
-        episode_step_keys = jnp.concatenate([jax.random.split(nominal_step_key, num_cases),
-                                             jax.random.split(step_key, num_cases * n)])
-        episode = lambda p, o, s, ep, k: greedy_episode(  # noqa: E731
-            env, apply_fn, p, o, s, ep, k, config.max_steps)
-        over_episodes = jax.vmap(episode, in_axes=(None, 0, 0, 0, 0))
-
-        def one_run(params, env_params):
-            # The nominal start of each case is `reset_case` without jitter, which is
-            # `reset_to(Scenario.nominal(...))` compiled (tests/test_train_intent_merge.py).
-            count = episode_cases.shape[0]
-            per_episode = jax.tree.map(lambda x: jnp.broadcast_to(x, (count, *jnp.shape(x))),
-                                       env_params).replace(jitter=episode_jitter)
-            obs, states = jax.vmap(env.reset_case)(episode_reset_keys, episode_cases,
-                                                   per_episode)
-            episodes = over_episodes(params, obs, states, per_episode, episode_step_keys)
-            nominal = jax.tree.map(lambda x: x[:num_cases], episodes)
-            if n == 0:
-                return nominal, None
-            return nominal, jax.tree.map(lambda x: x[num_cases:], episodes)
-
-        self._run = jax.jit(jax.vmap(one_run))
-        self._compiled = None
+        self.config = config
+        self.episodes = episodes.Evaluator(env.env, q_policy(apply_fn), config.num_starts,
+                                           config.seed, config.max_steps)
 
     def compile(self, params, env_params) -> Evaluator:
         """Compile ahead of time for these shapes (arrays or `jax.ShapeDtypeStruct`s); safe to
         call from a thread while the training loop compiles in another."""
-        self._compiled = self._run.lower(params, env_params).compile()
+        self.episodes.compile(params, env_params)
         return self
 
     def __call__(self, params, env_params):
@@ -165,41 +110,27 @@ class Evaluator:
         Returns:
             nominal: {"return", "length", "crashed", "merged": (R, 10),
                 "actions": (R, 10, max_steps)} from each case's nominal start;
-            jittered: {"return", "length", "crashed", "merged": (R, 10, num_starts)} from
-                `env.reset_case` with jitter, the same starts for every run; None if
-                `num_starts` is 0.
+            jittered: the same without "actions", (R, 10, num_starts), from the jittered
+                starts (the same for every run); None if `num_starts` is 0.
         """
-        # On the default device: host copies, whatever the training's sharding was.
-        params, env_params = jax.device_get((params, env_params))
-        run = self._compiled if self._compiled is not None else self._run
-        nominal, jittered = run(params, env_params)
-        nominal = {k: np.asarray(v) for k, v in nominal.items()}
+        nominal, jittered = self.episodes(params, env_params)
+        jittered = _one_receiver(jittered)
         if jittered is not None:
-            num_cases, n = len(sc.CASES), self.config.num_starts
-            jittered = {k: np.asarray(v).reshape(v.shape[0], num_cases, n)
-                        for k, v in jittered.items() if k != "actions"}
-        return nominal, jittered
+            del jittered["actions"]
+        return _one_receiver(nominal), jittered
 
 
 def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_EPISODE_STEPS,
                        progress: Callable[[str], None] | None = None,
                        cases: int = len(sc.CASES),
                        q_values: Callable = numpy_q_values) -> dict[str, Any]:
-    """(c) the nominal episodes in highway-env, greedy on its observations.
+    """(c) the nominal episodes in highway-env (`jaxmerge.reference.IntentMergeEnv`), greedy
+    on its observations, through `train.episodes.replay_greedy` (the runs share the steps
+    where their actions agree).
 
     The Q-network is evaluated on the host beside the simulator, by `q_values(one run's
     params, obs (obs_dim,)) -> (num_actions,)` (default `train.networks.numpy_q_values`, the
     project's `QNetwork` in numpy; an outside learner's network passes its own).
-
-    The runs share highway-env's steps. From a nominal start highway-env is deterministic (it
-    draws no random number once the vehicles are placed), so runs whose greedy actions agree up
-    to a step have seen the same observations up to it. Per case and scenario the runs walk the
-    tree of action prefixes together, depth first: at a node each distinct policy (runs with
-    equal parameters share one Q-network evaluation) picks its greedy action on the node's
-    observation, the runs are split by action, and each child is one highway-env step, from a
-    `copy.deepcopy` of the env where the node has more than one child (a copy costs ~1 ms, a
-    step ~20 ms). Every run gets what a run of its own would: the same observations, actions,
-    rewards (summed in step order) and flags, bit for bit (tests/test_reference_episodes.py).
 
     Args:
         params: `QNetwork` parameters, leaves (R, ...).
@@ -211,80 +142,14 @@ def reference_episodes(params, sharing: Sequence[bool], max_steps: int = sc.MAX_
     """
     from jaxmerge.reference import IntentMergeEnv
 
-    params = jax.device_get(params)
-    num_runs = len(sharing)
-    case_list = sc.CASES[:cases]
-    shape = (num_runs, len(case_list))
-    out: dict[str, Any] = {
-        "return": np.zeros(shape, np.float64), "length": np.zeros(shape, np.int32),
-        "crashed": np.zeros(shape, bool), "merged": np.zeros(shape, bool),
-        "actions": np.full((*shape, max_steps), -1, np.int32)}
-    policies, policy_of_run = _distinct_policies(params, num_runs)
+    starts = {flag: [PAPER_SINGLE.nominal([intent], [trigger], flag)
+                     for intent, trigger in sc.CASES[:cases]] for flag in (True, False)}
     env = IntentMergeEnv()
-    simulated = 0
-    for c, (intent, trigger) in enumerate(case_list):
-        for scenario_sharing in (True, False):
-            runs = [r for r in range(num_runs) if bool(sharing[r]) == scenario_sharing]
-            if not runs:
-                continue
-            obs, _ = env.reset(options={
-                "scenario": sc.Scenario.nominal(intent, trigger, scenario_sharing)})
-            # A node: (env after the prefix, its observation, the runs on it, the prefix's
-            # actions, return and crash flag); the env is the node's own (nothing else steps it).
-            stack = [(env, obs, runs, (), 0.0, False)] if max_steps > 0 else []
-            while stack:
-                node_env, node_obs, node_runs, prefix, ret, crashed = stack.pop()
-                greedy: dict[int, int] = {}
-                children: dict[int, list[int]] = {}
-                for r in node_runs:
-                    p = policy_of_run[r]
-                    if p not in greedy:
-                        greedy[p] = int(np.argmax(q_values(policies[p], node_obs)))
-                    children.setdefault(greedy[p], []).append(r)
-                groups = list(children.items())
-                # Copies first: the last child steps the node's env itself.
-                envs = [copy.deepcopy(node_env) for _ in groups[1:]] + [node_env]
-                for (action, group), child_env in zip(groups, envs, strict=True):
-                    obs, reward, terminated, truncated, info = child_env.step(action)
-                    simulated += 1
-                    child = (prefix + (action,), ret + reward, crashed or bool(info["crashed"]))
-                    done = terminated or truncated
-                    if done or len(child[0]) == max_steps:
-                        actions, child_ret, child_crashed = child
-                        for r in group:
-                            out["return"][r, c] = child_ret
-                            out["length"][r, c] = len(actions)
-                            out["actions"][r, c, :len(actions)] = actions
-                            out["crashed"][r, c] = child_crashed
-                            out["merged"][r, c] = done and bool(info["merged"])
-                    else:
-                        stack.append((child_env, obs, group, *child))
-        if progress is not None:
-            progress(f"reference sim: case {c + 1}/{len(case_list)} done ({simulated} "
-                     f"highway-env steps for {int(out['length'][:, :c + 1].sum())} run steps)")
+    played = episodes.replay_greedy(env, host_q_policy(q_values), params,
+                                    [starts[bool(flag)] for flag in sharing], max_steps,
+                                    progress)
     env.close()
-    out["simulated_steps"] = simulated
-    return out
-
-
-def _distinct_policies(params, num_runs: int) -> tuple[list[Any], list[int]]:
-    """(the distinct runs' parameters (host arrays), each run's index into them): runs whose
-    parameters are equal bit for bit (same shapes, dtypes and bytes) share one entry."""
-    index: dict[bytes, int] = {}
-    policies: list[Any] = []
-    policy_of_run = []
-    for r in range(num_runs):
-        run_params = jax.tree.map(lambda x, r=r: np.asarray(x[r]), params)
-        digest = hashlib.blake2b(digest_size=32)
-        for path, leaf in jax.tree_util.tree_flatten_with_path(run_params)[0]:
-            digest.update(f"{jax.tree_util.keystr(path)}{leaf.dtype}{leaf.shape}".encode())
-            digest.update(np.ascontiguousarray(leaf).tobytes())
-        key = digest.digest()
-        if key not in index:
-            index[key] = len(policies)
-            policies.append(run_params)
-        policy_of_run.append(index[key])
-    return policies, policy_of_run
+    return {**_one_receiver(played), "simulated_steps": played["simulated_steps"]}
 
 
 # ------------------------------------------------------------------------------ summaries

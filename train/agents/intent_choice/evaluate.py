@@ -41,7 +41,8 @@ from train.agents.intent_choice.env import (
     context_of,
 )
 from train.agents.intent_choice.summary import CONTEXT_LABELS, summarise
-from train.evaluation import CASE_LABELS, greedy_episode
+from train.episodes import greedy_gymnax_episode
+from train.evaluation import CASE_LABELS
 from train.networks import numpy_q_values
 
 FIELDS = ("sender_return", "receiver_return", "sender_crashed", "receiver_crashed", "length",
@@ -105,8 +106,8 @@ class EpisodeRunner:
 
             def one(case, key):
                 obs, state = base.reset_case(key, case, env_params)
-                return greedy_episode(base, apply_fn, params, obs, state, env_params, key,
-                                      max_steps, sender=True)
+                return greedy_gymnax_episode(base, apply_fn, params, obs, state, env_params,
+                                             key, max_steps, sender=True)
 
             return jax.vmap(one)(cases, keys)
 

@@ -1,14 +1,14 @@
-"""The multi-agent greedy policies replayed in highway-env, beside their JAX evaluation.
+"""A layout's greedy policies replayed in highway-env, beside their JAX evaluation.
 
-The JAX evaluation (`evaluate.MultiAgentEvaluator`) plays each run's greedy policy in
-`jaxmerge.env.MultiAgentMerge`. Here the same policies act in highway-env's
-multi-agent reference, `jaxmerge.reference.MultiAgentMergeEnv` (highway-env
+The JAX evaluation (`train.episodes.Evaluator`) plays each run's greedy policy in
+`jaxmerge.env.MultiAgentMerge`. Here `train.episodes.replay_greedy` plays the same policies in
+highway-env's multi-agent reference, `jaxmerge.reference.MultiAgentMergeEnv` (highway-env
 1.12's `MultiAgentAction` of `DiscreteMetaAction`s and `MultiAgentObservation` of Kinematics
 with the intent columns), from the same starts: each senders' case's nominal start
 (`Layout.nominal`) and, optionally, the first few of its jittered starts
-(`MultiAgentEvaluator.start_episodes`: `MultiAgentMerge.start_episode` of the evaluator's own
-keys, so the same humans' offsets; the positions equal the JAX evaluation's up to float32
-rounding, 1 ulp, about 3e-5 m).
+(`Evaluator.start_episodes`: `MultiAgentMerge.start_episode` of the evaluator's own keys, so
+the same humans' offsets; the positions equal the JAX evaluation's up to float32 rounding,
+1 ulp, about 3e-5 m).
 
 The policy is `Trainer.greedy_policy` of the run's parameters, jitted once, on highway-env's
 own observations: the K receivers' (V, 10) float32 arrays stacked into (K, V, 10), the rows
@@ -16,16 +16,12 @@ and columns the JAX env builds (Kinematics rows [presence, x, y, vx, vy], then t
 intent columns, filled for the senders' rows where sharing is on; parity_tests/multi_agent.py
 holds every entry to the JAX env's within 1e-6). `Trainer.features` flattens them and
 appends the agent id, as in training, so the network sees the input it was trained on. The
-mask is highway-env's ``info["avail_actions"]``. As in the JAX evaluation, a receiver is
-active until its own terminal step or the episode's end and takes IDLE after; its return is
-its reward summed while active.
+mask is highway-env's available actions per receiver.
 
-Every figure of an episode is `evaluate.greedy_episode`'s: per receiver "return" (float64
-here), "length", "crashed", "merged"; per episode "vehicle_crashed" (N,) (which slots
-crashed: receivers, senders, humans in `road.vehicles` order), "any_crash", "team_return",
-"actions" (T, K). `cross_check` sets them beside the JAX evaluation's from the same starts:
-per case, the two simulators' returns, their largest difference, the share of episodes with
-the same actions, and who crashed in each.
+Every figure of an episode is the one `train.episodes` counts in both simulators (its module
+docstring). `cross_check` sets them beside the JAX evaluation's from the same starts: per
+case, the two simulators' returns, their largest difference, the share of episodes with the
+same actions, and who crashed in each.
 """
 
 from __future__ import annotations
@@ -39,107 +35,48 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from jaxmerge.layout import VEHICLE_GROUPS, Episode
+from train.episodes import replay_greedy
 from train.evaluation import reference_runs
 
-IDLE = sc.ACTION_ID["IDLE"]
 
-
-def policy_inputs(obs: Sequence[np.ndarray], avail: Sequence[Sequence[int]],
-                  obs_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """highway-env's observation (K arrays (V, F)) and available actions (K tuples of ids)
-    as the policy's inputs: (K, V, F) float32 and (K, A) bool. A one-line `ValueError` when
-    an observation's shape is not the (V, F) the network was trained on."""
+def policy_inputs(obs: Sequence[np.ndarray], obs_shape: tuple[int, int]) -> np.ndarray:
+    """highway-env's observation (K arrays (V, F)) as the policy's input, (K, V, F) float32. A
+    one-line `ValueError` when an observation's shape is not the (V, F) the network was
+    trained on."""
     stacked = np.stack([np.asarray(o, np.float32) for o in obs])
     if stacked.shape[1:] != tuple(obs_shape):
         raise ValueError(f"highway-env observes {stacked.shape[1:]} per receiver, the policy "
                          f"was trained on {tuple(obs_shape)}")
-    mask = np.zeros((len(avail), len(sc.ACTIONS)), bool)
-    for k, ids in enumerate(avail):
-        mask[k, list(ids)] = True
-    return stacked, mask
-
-
-def replay(env, policy: Callable, params, episode: Episode, obs_shape: tuple[int, int],
-           max_steps: int = sc.MAX_EPISODE_STEPS) -> dict[str, np.ndarray]:
-    """One greedy episode in highway-env (`MultiAgentMergeEnv` `env`) from `episode`.
-
-    Args:
-        policy: `(params, obs (K, V, F), avail (K, A)) -> (K,)` greedy actions.
-        params: one run's network parameters.
-        obs_shape: (V, F), a receiver's observation as the policy was trained on it.
-
-    Returns the module docstring's figures: (K,) per receiver, "vehicle_crashed" (N,),
-    "actions" (max_steps, K) int8 (-1 after the end), () per episode; and "steps", the
-    highway-env steps taken.
-    """
-    k, n = env.layout.num_receivers, env.layout.num_vehicles
-    obs, info = env.reset(options={"episode": episode})
-    out = {"return": np.zeros(k), "length": np.zeros(k, np.int32),
-           "crashed": np.zeros(k, bool), "merged": np.zeros(k, bool),
-           "vehicle_crashed": np.zeros(n, bool),
-           "actions": np.full((max_steps, k), -1, np.int8)}
-    active = np.ones(k, bool)
-    steps = 0
-    for t in range(max_steps):
-        inputs, mask = policy_inputs(obs, info["avail_actions"], obs_shape)
-        greedy = np.asarray(policy(params, inputs, mask))
-        action = np.where(active, greedy, IDLE)
-        obs, _, terminated, truncated, info = env.step(tuple(int(a) for a in action))
-        steps += 1
-        out["actions"][t] = action
-        crashed = np.array(info["crashed"])
-        on_highway = np.isin([sc.LANE_ID[v.lane_index] for v in env.controlled_vehicles],
-                             sc.HIGHWAY_LANE_IDS)
-        out["return"] += np.where(active, info["agents_rewards"], 0.0)
-        out["length"] += active
-        out["crashed"] |= active & crashed
-        out["merged"] = np.where(active, on_highway & ~crashed, out["merged"])
-        out["vehicle_crashed"] |= np.array([v.crashed for v in env.road.vehicles])
-        active &= ~(np.array(info["agents_terminated"]) | terminated | truncated)
-        if terminated or truncated:
-            break
-    return {**out, "any_crash": np.any(out["vehicle_crashed"]),
-            "team_return": np.sum(out["return"]), "steps": steps}
+    return stacked
 
 
 def reference_episodes(trainer, params, episodes: Sequence[Sequence[Episode]],
                        max_steps: int = sc.MAX_EPISODE_STEPS,
                        progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """R runs' greedy episodes in highway-env.
+    """R runs' greedy episodes in highway-env (`MultiAgentMergeEnv`), through
+    `train.episodes.replay_greedy` (the runs share the steps where their actions agree).
 
     Args:
-        trainer: the runs' `train.agents.mapqn.train.Trainer` (its layout and network).
+        trainer: the runs' `train.agents.mapqn.train.Trainer` (its layout and network), or
+            anything with its `env` and `greedy_policy`.
         params: the runs' parameters, leaves (R, ...).
         episodes: per run, its E starts (each `Episode` with the run's sharing).
-        progress: called with a line after each run.
+        progress: called with a line now and then.
 
-    Returns `replay`'s figures stacked (R, E, ...) and "simulated_steps", the highway-env
-    steps taken in all.
+    Returns `replay_greedy`'s figures (R, E, ...) and "simulated_steps".
     """
     from jaxmerge.reference import MultiAgentMergeEnv
 
-    counts = {len(run_episodes) for run_episodes in episodes}
-    if len(counts) > 1:
-        raise ValueError(f"every run needs the same number of episodes, got {sorted(counts)}")
-    policy = jax.jit(trainer.greedy_policy)
+    greedy = jax.jit(trainer.greedy_policy)
+    obs_shape = trainer.env.obs_shape
+
+    def policy(run_params, obs, avail):
+        return greedy(run_params, policy_inputs(obs, obs_shape), avail)
+
     env = MultiAgentMergeEnv(trainer.env.layout)
-    host = jax.device_get(params)
-    per_run, simulated = [], 0
-    start = time.perf_counter()
-    for r, run_episodes in enumerate(episodes):
-        run_params = jax.tree.map(lambda x, r=r: x[r], host)
-        played = [replay(env, policy, run_params, episode, trainer.env.obs_shape, max_steps)
-                  for episode in run_episodes]
-        simulated += sum(p.pop("steps") for p in played)
-        per_run.append({key: np.stack([p[key] for p in played]) for key in played[0]})
-        if progress is not None:
-            elapsed = time.perf_counter() - start
-            progress(f"highway-env replay: run {r + 1}/{len(episodes)} done ({simulated} "
-                     f"steps, {simulated / elapsed:.0f} steps/s, ~"
-                     f"{elapsed / (r + 1) * (len(episodes) - r - 1):.0f} s left)")
+    out = replay_greedy(env, policy, params, episodes, max_steps, progress)
     env.close()
-    return {**{key: np.stack([run[key] for run in per_run]) for key in per_run[0]},
-            "simulated_steps": simulated}
+    return out
 
 
 def compare(jax_episodes: dict, ref_episodes: dict, layout) -> dict[str, Any]:
@@ -180,7 +117,7 @@ def compare(jax_episodes: dict, ref_episodes: dict, layout) -> dict[str, Any]:
     return out
 
 
-def cross_check(evaluator, params, runs: Sequence[dict], nominal: dict,
+def cross_check(trainer, evaluator, params, runs: Sequence[dict], nominal: dict,
                 jittered: dict | None, reference_seeds: int | None, num_starts: int = 0,
                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """The JAX evaluation's runs of each scenario's first `reference_seeds` seeds (None:
@@ -188,7 +125,8 @@ def cross_check(evaluator, params, runs: Sequence[dict], nominal: dict,
     `num_starts` jittered ones; a JSON-ready dict (eval.json's "reference").
 
     Args:
-        evaluator: the `MultiAgentEvaluator` that played `nominal` and `jittered`.
+        trainer: the runs' `Trainer` (or anything with its `env` and `greedy_policy`).
+        evaluator: the `train.episodes.Evaluator` that played `nominal` and `jittered`.
         params: every run's parameters, leaves (R, ...); runs: their R dicts ("seed",
             "sharing").
         nominal, jittered: the evaluator's output ({name: (R, C, ...)}, and (R, C, n, ...)).
@@ -201,7 +139,7 @@ def cross_check(evaluator, params, runs: Sequence[dict], nominal: dict,
     "summary": per scenario ("sharing", "no sharing") and kind of start, `compare` over its
     checked runs, "all" and "per_case"}.
     """
-    trainer, layout = evaluator.trainer, evaluator.trainer.env.layout
+    layout = trainer.env.layout
     checked = reference_runs(runs, reference_seeds)
     c, n = len(evaluator.labels), num_starts
     say = progress or (lambda _: None)
@@ -280,5 +218,5 @@ def _diff(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.1e}"
 
 
-__all__ = ["policy_inputs", "replay", "reference_episodes",
+__all__ = ["policy_inputs", "reference_episodes",
            "compare", "cross_check", "format_check"]

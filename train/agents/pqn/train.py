@@ -342,7 +342,7 @@ class Trainer(TrainerBase):
     def selection_score(self, params, key: jax.Array, env_params) -> jax.Array:
         """() mean return of the greedy policy over `select_starts` jittered starts of each
         case, drawn from `key` (the run's selection stream)."""
-        from train.evaluation import greedy_episode  # evaluation imports nothing of ours
+        from train.episodes import greedy_gymnax_episode  # imports nothing of ours
 
         c, env = self.config, self.env
         num_cases = len(sc.CASES)
@@ -351,7 +351,7 @@ class Trainer(TrainerBase):
         jittered = env_params.replace(jitter=jnp.ones_like(env_params.jitter))
         obs, states = jax.vmap(env.reset_case, in_axes=(0, 0, None))(
             jax.random.split(reset_key, cases.shape[0]), cases, jittered)
-        episodes = jax.vmap(greedy_episode, in_axes=(None, None, None, 0, 0, None, 0, None))(
+        episodes = jax.vmap(greedy_gymnax_episode, in_axes=(None, None, None, 0, 0, None, 0, None))(
             env, self.apply, params, obs, states, jittered,
             jax.random.split(step_key, cases.shape[0]), sc.MAX_EPISODE_STEPS)
         return jnp.mean(episodes["return"])
