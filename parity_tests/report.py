@@ -146,7 +146,11 @@ def _divergence_lines(fig: dict) -> list[str]:
     for d in fig["divergences"]:
         first, *rest = d["message"].splitlines()
         kind = "excused: " if d["excused"] else "NOT EXCUSED: "
-        lines.append(f"- {kind}{first.strip()}" + "".join(f" {r.strip()}" for r in rest[:1]))
+        text = first.strip() + "".join(f" {r.strip()}" for r in rest[:1])
+        # An excused one is a tie of the reference (`TIE_NOTE`); the tie's tests: parity.json.
+        if d["excused"]:
+            text = text.split(" at a tie of the reference")[0] + " at a tie of the reference"
+        lines.append(f"- {kind}{text}")
     return lines or ["- none"]
 
 
@@ -212,17 +216,11 @@ def markdown(fig: dict) -> str:
         "",
         *_divergence_lines(f32),
         "",
-        "Error growth, open loop (median / max over the episodes reaching each policy step):",
-        "",
-        "| policy step | episodes | position (m) | speed (m/s) | heading (rad) | reward |",
-        "|---|---|---|---|---|---|",
-    ]
-    for k in range(len(growth["position"]["max"])):
-        row = [str(k + 1), str(growth["position"]["episodes"][k])]
-        for name in ("position", "speed", "heading", "reward"):
-            row.append(f"{_fmt(growth[name]['median'][k])} / {_fmt(growth[name]['max'][k])}")
-        lines.append("| " + " | ".join(row) + " |")
-    lines += [
+        f"Open loop the median position error grows from "
+        f"{_fmt(growth['position']['median'][0])} m at the first policy step to "
+        f"{_fmt(growth['position']['median'][-1])} m at the last "
+        f"({len(growth['position']['median'])}); per step, median and max of every field: "
+        "`benchmarks/parity.json` (`float32.error_growth_open_loop`).",
         "",
         "| field | float32 tolerance | max error, open loop | one step | outside excused |",
         "|---|---|---|---|---|",
