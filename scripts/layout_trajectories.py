@@ -13,7 +13,8 @@ in the JAX simulator, and draws each whole episode with past positions faded
 (`jaxmerge.render`): receivers green, senders yellow, humans blue, a crashed vehicle red. One
 row per case, the run trained with sharing on the left, the one without on the right; each
 title gives the receivers' returns and whether they merged. Writes `--out` (default: the
-folder's trajectories.png). """
+folder's trajectories.png).
+"""
 
 from __future__ import annotations
 

@@ -46,6 +46,7 @@ from train.demonstrations import (
     margin_loss,
     scenario_demonstrations,
 )
+from train.episodes import greedy_gymnax_episode
 from train.networks import init_params
 
 # fold_in tag of the demonstrations' draws (a stream of the shuffle key: runs without
@@ -342,8 +343,6 @@ class Trainer(TrainerBase):
     def selection_score(self, params, key: jax.Array, env_params) -> jax.Array:
         """() mean return of the greedy policy over `select_starts` jittered starts of each
         case, drawn from `key` (the run's selection stream)."""
-        from train.episodes import greedy_gymnax_episode  # imports nothing of ours
-
         c, env = self.config, self.env
         num_cases = len(sc.CASES)
         cases = jnp.repeat(jnp.arange(num_cases, dtype=jnp.int32), c.select_starts)
