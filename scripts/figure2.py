@@ -1,17 +1,24 @@
-"""The paper's Figure 2 for our trained policies: each intent's merge, with sharing beside without.
+"""The paper's Figure 2 for trained policies, on any layout: each case's merge, with sharing
+beside without.
 
     python scripts/figure2.py train/results/training      # -> train/results/training/figure2.png
     python scripts/figure2.py runs/dqn-fast-XXXX --seed 3 --out figure2.png
+    python scripts/figure2.py train/results/layouts/two_by_two \\
+        --cases "LANE_LEFT@220+FASTER@190" "SLOWER@160+FASTER@190"
 
-Reads the `checkpoint.msgpack` of a `python -m train.dqn` (or `train.reproduce`) output folder
-(the online Q-networks of every run, with its seed and scenario; `train.checkpoint`), runs the
-greedy policy (argmax Q, as `train.evaluation`) of one seed's runs from the nominal start of
-the paper's four Figure 2 cases (IDLE, LANE_LEFT at 280 m, FASTER at 220 m, SLOWER at 190 m)
-in the JAX simulator, through its gymnasium adapter, and draws each episode up to AV 1's merge,
-past positions faded (the paper's "snapshots at merge with visible past trajectories"; an
-episode without a merge is drawn to its end): one row per intent, the run trained with intent
-sharing on the left, the one without on the right. Each title gives the episode's merge step
-and cumulative reward (the nominal reward of Table 1 for that seed).
+Reads the `checkpoint.msgpack` of a training output folder (FOLDER/ or FOLDER/training/: every
+run's online Q-network, with its seed and scenario; `train.checkpoint`; not in git, so run this
+where the runs were trained): the paper's receiver of `python -m train.dqn` or
+`train.reproduce`, or a layout's receivers of `--layout NAME`. It plays one seed's greedy
+policies (`train.episodes.greedy_episode`, as the evaluation plays them) from each case's
+nominal start in the JAX simulator and draws each episode up to the last receiver's merge, past
+positions faded (the paper's "snapshots at merge with visible past trajectories"; an episode in
+which a receiver does not merge is drawn to its end) with `jaxmerge.render`: receivers green,
+senders yellow, humans blue, a crashed vehicle red. One row per case, the run trained with
+sharing on the left, the one without on the right; each title gives the receivers' merge steps
+and returns. The cases (`--cases`, labels as in the tables) default to the paper's four of
+Figure 2 (IDLE, LANE_LEFT@280, FASTER@220, SLOWER@190) on its layout, and on another layout to
+`default_cases`. Writes `--out` (default: figure2.png beside the checkpoint).
 """
 
 from __future__ import annotations
@@ -23,88 +30,114 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxmerge import render
-from jaxmerge import scenario as sc
-from jaxmerge.gym_adapter import IntentMergeGymEnv
+from jaxmerge import IntentMerge, render
+from jaxmerge.env import MultiAgentMerge
+from jaxmerge.layout import LAYOUTS, case_label
+from train.agents.mapqn.train import Trainer
 from train.checkpoint import load_checkpoint
-from train.networks import numpy_q_values
+from train.episodes import greedy_episode
+from train.evaluation import q_policy
+from train.networks import make_q_network
 
-FIGURE2_CASES = (("IDLE", None), ("LANE_LEFT", 280.0), ("FASTER", 220.0), ("SLOWER", 190.0))
-
-
-def greedy_episode(params, scenario: sc.Scenario) -> dict:
-    """One greedy episode of a Q-network (one run's parameters) from `scenario`.
-
-    Returns {"positions": (T + 1, 6, 2) m, "headings": (T + 1, 6) rad, "crashed": (T + 1, 6),
-    the states from the reset to the end, "return": cumulative reward, "merge_step": policy
-    step of the merge (-1: none), "length": T, "crashed_av1": whether AV 1 crashed}.
-    """
-    env = IntentMergeGymEnv(scenario=scenario)
-    obs, _ = env.reset()
-    frames = [render.from_jax_state(env.state)]
-    total, merge_step = 0.0, -1
-    for _ in range(sc.MAX_EPISODE_STEPS):
-        obs, reward, terminated, truncated, info = env.step(
-            int(np.argmax(numpy_q_values(params, obs))))
-        frames.append(render.from_jax_state(env.state))
-        total += reward
-        merge_step = info["merge_step"]
-        if terminated or truncated:
-            break
-    positions, headings, crashed = (np.stack(a) for a in zip(*frames, strict=True))
-    return {"positions": positions, "headings": headings, "crashed": crashed, "return": total,
-            "merge_step": merge_step, "length": len(frames) - 1,
-            "crashed_av1": bool(info["crashed"])}
+FIGURE2_CASES = ("IDLE", "LANE_LEFT@280", "FASTER@220", "SLOWER@190")
 
 
-def panel(episode: dict, intent: str, trigger: float | None, sharing: bool) -> dict:
-    """`render.figure2`'s panel: the episode up to its merge (or end), with a title."""
-    case = intent if trigger is None else f"{intent} at {trigger:g} m"
-    scenario = "with" if sharing else "without"
-    if episode["merge_step"] >= 0:
-        outcome = f"merges at step {episode['merge_step']}"
-        end = episode["merge_step"] + 1
-    else:
-        outcome = "no merge"
-        end = episode["length"] + 1
-    if episode["crashed_av1"]:
-        outcome += f", crashes at step {episode['length']}"
-    title = (f"{case} -- {scenario} intent sharing: {outcome}, "
-             f"reward {episode['return']:.3f}")
-    return {"title": title, **{k: episode[k][:end] for k in ("positions", "headings",
-                                                              "crashed")}}
+def default_cases(labels: list[str]) -> list[str]:
+    """A layout's cases to draw: the first in which sender 1 changes lane, the first in which
+    it slows, and the first case (where sharing helps most, where crashes sit, the plainest)."""
+    picks = [next((label for label in labels if label.startswith(intent)), None)
+             for intent in ("LANE_LEFT", "SLOWER")] + [labels[0]]
+    return list(dict.fromkeys(label for label in picks if label is not None))
+
+
+def policy_of(checkpoint):
+    """(env, policy, default cases) of a checkpoint: a layout's receivers where its config names
+    a layout (the multi-agent PQN), else the paper's one receiver (its Q-network)."""
+    layout = getattr(checkpoint.config, "layout", None)
+    if layout is not None:
+        env = MultiAgentMerge(LAYOUTS[layout])
+        labels = [case_label(case) for case in env.layout.cases]
+        return env, Trainer(checkpoint.config, env).greedy_policy, default_cases(labels)
+    network = make_q_network(checkpoint.num_actions, checkpoint.config.hidden_sizes,
+                             checkpoint.config.layer_norm)
+    return IntentMerge().env, q_policy(network.apply), list(FIGURE2_CASES)
+
+
+def panel(episode: dict, start, label: str, sharing: bool) -> dict:
+    """`render.figure2`'s panel of one recorded episode (`greedy_episode(record=True)`,
+    host arrays) from its start `state`: up to the last receiver's merge, or to the end where
+    one does not merge."""
+    path = {key: np.concatenate([np.asarray(getattr(start.vehicles, key))[None],
+                                 np.asarray(value)])
+            for key, value in episode["trajectory"].items()}
+    length = int(np.sum(np.any(np.asarray(episode["actions"]) >= 0, axis=1)))
+    merge_step = np.asarray(episode["merge_step"])
+    end = int(merge_step.max()) if np.all(merge_step >= 0) else length
+    outcomes = []
+    for k, (step, ret) in enumerate(zip(merge_step, np.asarray(episode["return"]), strict=True)):
+        merge = f"merges at step {step}" if step >= 0 else "no merge"
+        crash = f", crashes at step {length}" if episode["crashed"][k] else ""
+        outcomes.append(f"{merge}{crash}, return {ret:.3f}")
+    title = f"{label} -- {'with' if sharing else 'without'} sharing: " + "; ".join(outcomes)
+    return {"title": title, "positions": path["position"][:end + 1],
+            "headings": path["heading"][:end + 1], "crashed": path["crashed"][:end + 1]}
+
+
+def _checkpoint_path(folder: Path) -> Path:
+    """FOLDER/checkpoint.msgpack (`train.dqn`'s folder), else FOLDER/training/'s
+    (`train.reproduce`'s)."""
+    direct = folder / "checkpoint.msgpack"
+    return direct if direct.exists() else folder / "training" / "checkpoint.msgpack"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description="Draw the paper's Figure 2 (snapshots at merge, past positions faded) for "
-                    "the policies of a training output folder.")
-    parser.add_argument("run_dir", type=Path,
-                        help="a `python -m train.dqn` output folder (with checkpoint.msgpack)")
+    parser = argparse.ArgumentParser(prog="python scripts/figure2.py",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("folder", type=Path,
+                        help="a training output folder (with checkpoint.msgpack, or training/)")
     parser.add_argument("--seed", type=int, default=None,
                         help="which seed's runs to draw (default: the smallest trained)")
+    parser.add_argument("--cases", nargs="+", default=None,
+                        help="case labels, as in the tables (default: module docstring)")
     parser.add_argument("--out", type=Path, default=None,
-                        help="the PNG to write (default: RUN_DIR/figure2.png)")
+                        help="the PNG to write (default: figure2.png beside the checkpoint)")
     args = parser.parse_args(argv)
-    checkpoint = load_checkpoint(args.run_dir / "checkpoint.msgpack")
+    path = _checkpoint_path(args.folder)
+    try:
+        checkpoint = load_checkpoint(path)
+    except (OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    env, policy, cases = policy_of(checkpoint)
+    layout = env.layout
+    starts = {case_label(case): case for case in layout.cases}
+    cases = args.cases or cases
+    unknown = [label for label in cases if label not in starts]
     seeds = sorted({run["seed"] for run in checkpoint.runs})
     seed = seeds[0] if args.seed is None else args.seed
     # Sharing first: the paper's left column.
-    columns = [(index, run["sharing"]) for sharing in (True, False)
-               for index, run in enumerate(checkpoint.runs)
+    columns = [index for sharing in (True, False) for index, run in enumerate(checkpoint.runs)
                if run["seed"] == seed and bool(run["sharing"]) == sharing]
-    if not columns:
-        parser.error(f"no run with seed {seed} in {args.run_dir} (seeds: {seeds})")
+    if unknown or len(columns) != 2:
+        print(f"error: unknown case {unknown[0]!r} (cases: {', '.join(starts)})" if unknown else
+              f"error: no pair of runs with seed {seed} in {path} (seeds: {seeds})",
+              file=sys.stderr)
+        return 2
+    play = jax.jit(lambda params, obs, state: greedy_episode(env, policy, params, obs, state,
+                                                             record=True))
     rows = []
-    for intent, trigger in FIGURE2_CASES:
+    for label in cases:
         row = []
-        for index, sharing in columns:
-            scenario = sc.Scenario.nominal(intent, trigger, sharing=bool(sharing))
-            params = jax.device_get(checkpoint.run_params(index))  # the policy runs on the host
-            row.append(panel(greedy_episode(params, scenario), intent, trigger, bool(sharing)))
+        for index in columns:
+            sharing = bool(checkpoint.runs[index]["sharing"])
+            names, triggers = zip(*starts[label], strict=True)
+            obs, state = env.reset_to(layout.nominal(names, triggers, sharing))
+            episode = jax.device_get(play(checkpoint.run_params(index), obs, state))
+            row.append({**panel(episode, state, label, sharing),
+                        "slot_colours": render.layout_colours(layout)})
             print(row[-1]["title"])
         rows.append(row)
-    out = args.out or args.run_dir / "figure2.png"
+    out = args.out or path.parent / "figure2.png"
     render.figure2(rows).savefig(out)
     print(f"wrote {out}")
     return 0

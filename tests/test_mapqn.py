@@ -271,6 +271,10 @@ def test_a_recorded_episode_is_the_evaluated_one_with_its_vehicles(tiny, tiny_ev
     end = int((episode["actions"] >= 0).any(axis=1).sum())
     np.testing.assert_array_equal(path["position"][end - 1:], np.broadcast_to(
         path["position"][end - 1], path["position"][end - 1:].shape))
+    # A receiver that merged reached the highway at a step of the episode.
+    merge_step = episode["merge_step"]
+    assert merge_step.shape == (layout.num_receivers,) and np.all(merge_step <= end)
+    assert np.all(merge_step[episode["merged"]] >= 1)
 
 
 REPLAYED_CASES = (0, 13, 26, 39)  # of two_by_two's 40: each of AV 2's intents once

@@ -58,7 +58,8 @@ def greedy_episode(env, policy: Callable, params, obs, state,
     receiver, "vehicle_crashed" (N,), "actions" (max_steps, K), () per episode; with `record`,
     also "trajectory": the vehicles after each policy step, {"position" (max_steps, N, 2) m,
     "heading" (max_steps, N) rad, "crashed" (max_steps, N)} (frozen once no receiver is
-    active, as the episode has ended for the evaluation)."""
+    active, as the episode has ended for the evaluation), and "merge_step" (K,) int32, the
+    policy step (1-based) at which each receiver first reached the highway (-1: never)."""
     k = env.num_agents
 
     def body(carry, _):
@@ -79,12 +80,15 @@ def greedy_episode(env, policy: Callable, params, obs, state,
             "position": v.position, "heading": v.heading, "crashed": v.crashed})
 
     totals = receiver_totals(k, state.vehicles.crashed.shape[0])
-    (_, _, _, totals), out = jax.lax.scan(
+    (_, last, _, totals), out = jax.lax.scan(
         body, (obs, state, jnp.ones((k,), bool), totals), None, length=max_steps)
     actions, trajectory = out if record else (out, None)
     result = {**totals, "any_crash": jnp.any(totals["vehicle_crashed"]),
               "team_return": jnp.sum(totals["return"]), "actions": actions}
-    return result if trajectory is None else {**result, "trajectory": trajectory}
+    if trajectory is None:
+        return result
+    # The recorded state is frozen at the episode's end, so its merge step is the episode's.
+    return {**result, "trajectory": trajectory, "merge_step": last.merge_step}
 
 
 def jittered_start_keys(seed: int, count: int) -> jax.Array:
