@@ -1,4 +1,4 @@
-"""Each shipped layout is worth running: small versions of scripts/layout_feasibility.py.
+"""Each shipped layout is worth running: small versions of scripts/feasibility.py's JAX parts.
 
 The full figures (100 jittered starts per case, 512 plans): results/layouts_feasibility.json.
 Here one small layout, few starts and plans, so that the default run stays short."""
