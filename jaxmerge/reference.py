@@ -73,7 +73,7 @@ class MergeReference(MergeEnv):
     def __init__(self, layout: Layout, episode: Episode | None = None, sharing: bool = True,
                  config: dict | None = None, render_mode: str | None = None) -> None:
         if not isinstance(layout, Layout):
-            raise TypeError(f"layout must be a jaxmerge Layout or a name, got {type(layout)}")
+            raise TypeError(f"layout must be a jaxmerge Layout, got {type(layout)}")
         if episode is not None and not isinstance(episode, Episode):
             raise TypeError(f"episode must be a jaxmerge.layout Episode or None, got "
                             f"{type(episode)}")

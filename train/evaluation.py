@@ -33,12 +33,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmerge import scenario as sc
-from jaxmerge.layout import PAPER_SINGLE
+from jaxmerge.layout import PAPER_SINGLE, case_label
 from train import episodes
 from train.networks import numpy_q_values
 
-CASE_LABELS = tuple(name if trigger is None else f"{name}@{trigger:g}"
-                    for name, trigger in sc.CASES)
+CASE_LABELS = tuple(case_label(case) for case in PAPER_SINGLE.cases)  # "IDLE", "LANE_LEFT@220"...
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,7 +34,7 @@ from train.batched import stack_trees
 from train.dqn import parse_setting
 from train.evaluation import EvalConfig, Evaluator
 
-DEFAULT_OUT = Path("train/results/pqn/tuning.jsonl")
+DEFAULT_OUT = Path("train/results/pqn/probes.jsonl")  # every probe so far (docs/presets.md)
 FIRST_TUNING_SEED = 1000
 
 
