@@ -65,8 +65,6 @@ _HIGHWAY = np.isin(np.arange(sc.NUM_LANES), sc.HIGHWAY_LANE_IDS)
 _RIGHT_LANE = np.isin(np.arange(sc.NUM_LANES), sc.RIGHT_HIGHWAY_LANE_IDS)
 _INTENT_VECTORS = np.array([sc.INTENT_VECTORS[name] for name in sc.INTENTS])  # (4, 5)
 _COMMITTED = np.array([sc.COMMITTED_ACTION[name] for name in sc.INTENTS], dtype=np.int32)
-_CASE_INTENT = np.array([sc.INTENT_ID[name] for name, _ in sc.CASES], dtype=np.int32)
-_CASE_TRIGGER = np.array([sc.NO_TRIGGER if t is None else t for _, t in sc.CASES])
 
 
 def initial_vehicles(lane, s, speed, fleet: dynamics.Fleet = dynamics.PAPER_FLEET
@@ -140,6 +138,7 @@ class MultiAgentMerge:
                         raise ValueError(f"senders[{i}]: at most 3 triggers per intent")
                     self._trigger_table[i, j, :len(triggers)] = triggers
                     self._trigger_count[i, j] = len(triggers)
+        self._case_intents, self._case_triggers = layout.case_arrays()  # (C, M) each
 
     @property
     def default_params(self) -> EnvParams:
@@ -242,6 +241,13 @@ class MultiAgentMerge:
         intent_key, trigger_key, start_key = jax.random.split(key, 3)
         intent, trigger_x = self.draw_intents(intent_key, trigger_key, params.intents)
         return self.jittered_start(start_key, intent, trigger_x, params)
+
+    def reset_case(self, key, case_index, params: EnvParams):
+        """A (jittered, unless `params.jitter` is off) start of the senders' case
+        `layout.cases[case_index]` (traceable index). Returns (obs (K, *obs_shape), state)."""
+        case_index = jnp.asarray(case_index, jnp.int32)
+        return self.jittered_start(key, jnp.asarray(self._case_intents)[case_index],
+                                   jnp.asarray(self._case_triggers)[case_index], params)
 
     def reset_to(self, episode: Episode):
         """The start of an explicit `layout.Episode` (host side; its own `sharing` applies)."""
@@ -391,9 +397,14 @@ class MultiAgentMerge:
         `info` adds `final_obs` and `final_avail_actions` (K, 5) (the observation and action
         masks of the state the step reached, before any reset: what a truncated episode
         bootstraps from), `done` (the episode's) and the finished episode's totals."""
-        transition = self.transition(state, actions)
+        return self.auto_reset(self.transition(state, actions), self.reset(key, params))
+
+    def auto_reset(self, transition, reset):
+        """`auto_reset` for this layout: `step` is `auto_reset(transition(state, actions),
+        reset(key, params))`; an env that starts its episodes otherwise (e.g. with a chosen
+        senders' case) passes its own reset."""
         info = transition[-1]
-        return auto_reset(transition, self.reset(key, params),
+        return auto_reset(transition, reset,
                           done=info["episode_terminated"] | info["episode_truncated"],
                           receivers=np.s_[:self.num_agents],
                           final_avail_actions=self.avail_actions(transition[1]))
@@ -476,10 +487,7 @@ class IntentMerge:
 
     def reset_case(self, key, case_index, params: EnvParams):
         """A (jittered, unless `params.jitter` is off) start of `scenario.CASES[case_index]`."""
-        case_index = jnp.asarray(case_index, jnp.int32)
-        return self._single(*self.env.jittered_start(
-            key, jnp.asarray(_CASE_INTENT)[case_index], jnp.asarray(_CASE_TRIGGER)[case_index],
-            params))
+        return self._single(*self.env.reset_case(key, case_index, params))
 
     def reset_to(self, scenario: sc.Scenario, params: EnvParams | None = None):
         """The start of an explicit `Scenario` (host side; its own `sharing` applies)."""

@@ -12,6 +12,7 @@ the determinism test; the budget is tiny so that CI stays within its time.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -23,11 +24,14 @@ import pytest
 
 import jaxmerge
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
+from jaxmerge.layout import LAYOUTS, case_label
 from train import intent_choice as cli
 from train.agents.intent_choice import bandit, summary
 from train.agents.intent_choice import evaluate as ev
 from train.agents.intent_choice.config import IntentChoiceConfig
-from train.agents.intent_choice.env import PAPER_CASE_PROBABILITIES, IntentChoice, context_of
+from train.agents.intent_choice.env import IntentChoice
+from train.agents.mapqn.config import MAPQNConfig
 from train.agents.pqn.config import PQNConfig
 from train.batched import stack_trees
 from train.checkpoint import CheckpointError, load_checkpoint
@@ -147,7 +151,7 @@ def test_fixed_choice_is_reset_case_with_a_traced_case(env):
         for a, b in zip(jax.tree.leaves(state.env), jax.tree.leaves(want), strict=True):
             np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(state.case, cases)
-        np.testing.assert_array_equal(state.context, jax.vmap(context_of)(want))
+        np.testing.assert_array_equal(state.context, jax.vmap(env.context_of)(want))
 
 
 def test_modes_draw_as_documented(env):
@@ -158,7 +162,9 @@ def test_modes_draw_as_documented(env):
         _, state = reset(keys, params)
         return np.bincount(np.asarray(state.case), minlength=len(sc.CASES)) / len(keys)
 
-    np.testing.assert_allclose(shares(env.params("paper")), PAPER_CASE_PROBABILITIES, atol=0.03)
+    paper_draw = [1 / 4] + [1 / 12] * 9  # IDLE, then each of the 9 (intent, trigger) cases
+    np.testing.assert_allclose(env.case_probabilities, paper_draw)
+    np.testing.assert_allclose(shares(env.params("paper")), paper_draw, atol=0.03)
     np.testing.assert_allclose(shares(env.params("learn", omega=0.5)), 0.1, atol=0.03)
     restricted = env.run_params({"sharing": True, "mode": "learn", "omega": 0.5,
                                  "cases": "LANE_LEFT@220+SLOWER@160"})
@@ -272,7 +278,7 @@ def test_same_seed_same_result(cli_run, tmp_path):
     """The CLI's joint phase again (its compiled program reused): the same policies, bit for
     bit."""
     _, out = cli_run
-    plan = cli.phases(cli.build_parser().parse_args(TINY))
+    plan = cli.phases(cli.build_parser().parse_args(TINY), IntentChoice())
     phase = plan[0]
     result = run_experiment(ExperimentConfig(
         learner=phase["config"], seeds=(0, 1), sharing=(True,), out=tmp_path, evaluation=None,
@@ -284,6 +290,79 @@ def test_same_seed_same_result(cli_run, tmp_path):
     # Different seeds, different runs.
     weights = np.asarray(result.params["sender"].weights)
     assert not np.array_equal(weights[0], weights[1])
+
+
+# ------------------------------------------------------------------------------ a layout
+LAYOUT_CASES = ("IDLE+FASTER@190", "LANE_LEFT@220+FASTER@190")
+TINY_LAYOUT = ["--layout", "two_by_two", "--omega", "0,1", "--seeds", "1", "--sharing", "on",
+               "--n-envs", "8", "--iterations", "4", "--fixed-iterations", "1",
+               "--eval-starts", "3", "--validation-starts", "2", "--reference-starts", "1",
+               "--cases", ",".join(LAYOUT_CASES), "--progress-reports", "1",
+               "--no-compile-cache"]
+
+
+@pytest.fixture(scope="module")
+def layout_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("intent_choice_layout")
+    return cli.main([*TINY_LAYOUT, "--out", str(out)]), out
+
+
+def test_layout_fixed_choice_is_its_reset_case():
+    """On a layout the wrapper's `fixed` reset is `MultiAgentMerge.reset_case` (the senders'
+    case of `Layout.cases`), and the context reads the layout's humans."""
+    base = MultiAgentMerge(LAYOUTS["two_by_two"])
+    env = IntentChoice(base)
+    assert env.num_arms == len(base.layout.cases) and env.context_dim == 2 * 4
+    key = jax.random.key(2)
+    for case in (0, 7, env.num_arms - 1):
+        obs, state = jax.jit(env.reset)(key, env.params("fixed", case=case))
+        want_obs, want = jax.jit(base.reset_case)(key, case, base.default_params)
+        np.testing.assert_array_equal(obs, want_obs)
+        np.testing.assert_array_equal(state.env.intent, want.intent)
+        np.testing.assert_array_equal(state.env.trigger_x, want.trigger_x)
+    nominal = base.default_params.replace(jitter=jnp.asarray(False))
+    np.testing.assert_allclose(env.context_of(base.reset_case(key, 0, nominal)[1]), 0.0,
+                               atol=1e-5)
+    with pytest.raises(ValueError, match="no senders"):
+        IntentChoice(MultiAgentMerge(dataclasses.replace(LAYOUTS["two_by_two"], senders=())))
+
+
+def test_layout_run_writes_its_files_and_agrees_with_highway_env(layout_run):
+    """`--layout two_by_two`: the senders choose among the given cases of the layout (labels
+    joined by ","), the multi-agent PQN receivers; every run evaluated, the learned ones
+    replayed in highway-env with the same actions; the checkpoint loads back."""
+    code, out = layout_run
+    assert code == 0
+    for name in ("config.json", "eval.json", "intent_choice.md", "choices.png", "run.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert not (out / "trajectory.png").exists()  # the picture is the paper's two cars
+    evaluation = json.loads((out / "eval.json").read_text())
+    layout = LAYOUTS["two_by_two"]
+    assert evaluation["layout"] == "two_by_two"
+    assert evaluation["cases"] == [case_label(c) for c in layout.cases]
+    assert len(evaluation["context_labels"]) == 2 * layout.num_humans
+    runs = evaluation["runs"]
+    assert len(runs) == 3 + len(layout.cases)  # omega 0, 1 and paper; every fixed case
+    allowed = {evaluation["cases"].index(label) for label in LAYOUT_CASES}
+    for r, cases in evaluation["cases_played"].items():
+        if runs[int(r)]["mode"] == "learn":
+            assert set(cases) <= allowed
+    for row in evaluation["summary"]["sharing"]["omegas"].values():
+        learned = row["learned"]
+        assert learned["objective"]["mean"] == pytest.approx(
+            learned["sender_return"]["mean"] + row["omega"] * learned["receiver_return"]["mean"])
+        assert set(row["fixed"]) == set(evaluation["cases"])
+    reference = evaluation["reference"]
+    assert reference["count"] == 3  # one start per learning and paper run
+    # Measured 1e-6 (float32 against float64); a crash step's gap terms may differ more.
+    assert reference["same_actions_share"] == 1.0
+    assert reference["median_abs_receiver_difference"] < 1e-3
+    assert "(layout two_by_two)" in (out / "intent_choice.md").read_text()
+    config = read_learner_config(out / "joint")
+    assert isinstance(config.receiver, MAPQNConfig) and config.receiver.layout == "two_by_two"
+    ck = load_checkpoint(out / "joint" / "checkpoint.msgpack", config=config)
+    assert ck.params["sender"].weights.shape == (3, len(layout.cases), 2 * layout.num_humans + 1,
+                                                 2)
 
 
 # ------------------------------------------------------------------------------ summaries
@@ -306,7 +385,8 @@ def test_context_dependence_finds_the_feature():
     rng = np.random.default_rng(1)
     context = rng.uniform(-1, 1, size=(300, bandit.CONTEXT_DIM))
     choices = np.where(context[:, 5] > 0, 4, 1)[None].repeat(3, axis=0)
-    dep = summary.context_dependence(choices, context)
+    dep = summary.context_dependence(choices, context, CASE_LABELS,
+                                     IntentChoice().context_labels)
     assert dep["feature"] == 5 and dep["off_modal_share"] > 0.3
     assert dep["shares_by_bin"][0][1] == 1.0 and dep["shares_by_bin"][2][4] == 1.0
 
@@ -328,7 +408,11 @@ def test_start_scenario_is_the_jittered_start():
     (["--omega", "1.5"], "--omega takes distinct numbers in [0, 1]"),
     (["--seeds", "0"], "--seeds takes a count"),
     (["--forgetting", "2"], "forgetting must lie in [0, 1]"),
-    (["--cases", "IDLE,FASTER@200"], "--cases takes distinct comma-separated cases"),
+    (["--cases", "IDLE,FASTER@200"], "--cases: FASTER@200 not among layout 'paper''s cases"),
+    (["--cases", "IDLE,IDLE"], "--cases takes distinct comma-separated case labels"),
+    (["--layout", "nowhere"], "--layout 'nowhere' is not a layout"),
+    (["--layout", "two_by_two", "--receiver", "pqn"], "--receiver pqn does not fit"),
+    (["--receiver", "mapqn"], "--receiver mapqn does not fit --layout paper"),
 ])
 def test_bad_input_is_a_one_line_error(args, message):
     proc = subprocess.run([sys.executable, "-m", "train.intent_choice", *args],

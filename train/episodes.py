@@ -52,14 +52,17 @@ PER_EPISODE = ("vehicle_crashed", "any_crash", "team_return", "actions")
 
 # ------------------------------------------------------------------------------ JAX
 def greedy_episode(env, policy: Callable, params, obs, state,
-                   max_steps: int = sc.MAX_EPISODE_STEPS, record: bool = False):
+                   max_steps: int = sc.MAX_EPISODE_STEPS, record: bool = False,
+                   senders: bool = False):
     """One greedy episode of the K receivers of `env` (a `MultiAgentMerge`) from (obs, state),
     without reset (unbatched; vmap it). Returns the module docstring's figures: (K,) per
     receiver, "vehicle_crashed" (N,), "actions" (max_steps, K), () per episode; with `record`,
     also "trajectory": the vehicles after each policy step, {"position" (max_steps, N, 2) m,
     "heading" (max_steps, N) rad, "crashed" (max_steps, N)} (frozen once no receiver is
     active, as the episode has ended for the evaluation), and "merge_step" (K,) int32, the
-    policy step (1-based) at which each receiver first reached the highway (-1: never)."""
+    policy step (1-based) at which each receiver first reached the highway (-1: never).
+    With `senders`, also "sender_return" (M,): each sender's rewards summed while a receiver
+    is active (`info["sender_reward"]`)."""
     k = env.num_agents
 
     def body(carry, _):
@@ -68,8 +71,12 @@ def greedy_episode(env, policy: Callable, params, obs, state,
         applied = jnp.where(jnp.any(active), action, -1).astype(jnp.int8)
         obs, next_state, reward, terminated, truncated, info = env.transition(state, action)
         ongoing = jnp.any(active)
+        sender_return = totals.pop("sender_return", None)
         totals, active = count_step(totals, active, next_state, reward, terminated, truncated,
                                     info)
+        if senders:
+            totals["sender_return"] = sender_return + jnp.where(ongoing, info["sender_reward"],
+                                                                0.0)
         if not record:
             return (obs, next_state, active, totals), applied
         # Recorded episodes stop at their end (the evaluation's figures ignore what follows).
@@ -80,6 +87,8 @@ def greedy_episode(env, policy: Callable, params, obs, state,
             "position": v.position, "heading": v.heading, "crashed": v.crashed})
 
     totals = receiver_totals(k, state.vehicles.crashed.shape[0])
+    if senders:
+        totals["sender_return"] = jnp.zeros(state.sender_return.shape, jnp.float32)
     (_, last, _, totals), out = jax.lax.scan(
         body, (obs, state, jnp.ones((k,), bool), totals), None, length=max_steps)
     actions, trajectory = out if record else (out, None)
@@ -233,7 +242,8 @@ def greedy_gymnax_episode(env, apply_fn: Callable, params, obs, state, env_param
 # ------------------------------------------------------------------------------ highway-env
 def replay_greedy(env, policy: Callable, params, episodes: Sequence[Sequence[Episode]],
                   max_steps: int = sc.MAX_EPISODE_STEPS,
-                  progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                  progress: Callable[[str], None] | None = None,
+                  senders: bool = False) -> dict[str, Any]:
     """R runs' greedy episodes in highway-env, each from its E starts.
 
     Args:
@@ -245,6 +255,8 @@ def replay_greedy(env, policy: Callable, params, episodes: Sequence[Sequence[Epi
         params: the runs' parameters, leaves (R, ...).
         episodes: per run, its E starts (each `Episode` with the run's sharing).
         progress: called with a line now and then (every 10 s or so) and at the end.
+        senders: also count "sender_return" (R, E, M), as `greedy_episode(senders=True)`
+            does (a layout's `MultiAgentMergeEnv`, whose info has "sender_rewards").
 
     From a placed start highway-env draws no random number, so the runs whose greedy actions
     agree up to a step have seen the same observations up to it. The runs of one start walk
@@ -269,6 +281,9 @@ def replay_greedy(env, policy: Callable, params, episodes: Sequence[Sequence[Epi
         "crashed": np.zeros((*shape, k), bool), "merged": np.zeros((*shape, k), bool),
         "vehicle_crashed": np.zeros((*shape, n), bool), "any_crash": np.zeros(shape, bool),
         "team_return": np.zeros(shape), "actions": np.full((*shape, max_steps, k), -1, np.int8)}
+    m = env.layout.num_senders
+    if senders:
+        out["sender_return"] = np.zeros((*shape, m))
     policies, policy_of_run = _distinct_policies(params, num_runs)
     # The (run, episode) pairs of each distinct start, in first-seen order.
     starts: dict[Episode, list[tuple[int, int]]] = {}
@@ -281,7 +296,8 @@ def replay_greedy(env, policy: Callable, params, episodes: Sequence[Sequence[Epi
         root = _Node(env, obs, pairs, [], {
             "return": np.zeros(k), "length": np.zeros(k, np.int32),
             "crashed": np.zeros(k, bool), "merged": np.zeros(k, bool),
-            "vehicle_crashed": np.zeros(n, bool)}, np.ones(k, bool))
+            "vehicle_crashed": np.zeros(n, bool),
+            **({"sender_return": np.zeros(m)} if senders else {})}, np.ones(k, bool))
         stack = [root] if max_steps > 0 else []
         while stack:
             node = stack.pop()
@@ -344,6 +360,9 @@ class _Node:
             "merged": np.where(active, on_highway & ~crashed, t["merged"]),
             "vehicle_crashed": t["vehicle_crashed"] | np.array(
                 [bool(v.crashed) for v in env.road.vehicles])}
+        if "sender_return" in t:  # while a receiver is active, as `greedy_episode` counts
+            totals["sender_return"] = t["sender_return"] + np.any(active) * np.asarray(
+                info["sender_rewards"], np.float64)
         done = bool(terminated or truncated)
         still = active & ~(agent_terminal | done)
         return _Node(env, obs, None, self.prefix + [action], totals, still), done

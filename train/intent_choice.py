@@ -3,7 +3,14 @@ Q3), learned jointly with the receiver, against the baselines; writes the answer
 
     python -m train.intent_choice --omega 0,0.5,1 --seeds 10 --out train/results/intent_choice
     python -m train.intent_choice --cases IDLE,LANE_LEFT@220,FASTER@190,SLOWER@160  # a subset
+    python -m train.intent_choice --layout two_by_two --seeds 5  # a layout's M senders
     python -m train.intent_choice --help
+
+On the paper's scenario (the default, `--layout paper`) the sender is AV 2 and the receiver
+AV 1, learnt by PQN; on another layout the senders choose one case of the layout's
+(`Layout.cases`: an intent and trigger per sender) for their mean return + omega x the
+receivers' mean return, and the layout's K receivers learn with the multi-agent PQN
+(`--receiver mapqn`).
 
 Two training phases, each one jitted, vmapped program over its runs (`train.experiment`: the
 compilation, progress lines, Ctrl-C and files of `python -m train.dqn`):
@@ -39,6 +46,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxmerge.env import MultiAgentMerge
+from jaxmerge.layout import LAYOUTS
 from train import agents
 from train.agents.intent_choice import evaluate as ev
 from train.agents.intent_choice import report, summary
@@ -57,15 +66,15 @@ from train.dqn import (
     parse_seeds,
     setup_compile_cache,
 )
-from train.evaluation import CASE_LABELS
 from train.experiment import ExperimentConfig, env_source_hash, run_experiment, write_json
 from train.interrupts import exit_code, stops_cleanly
 from train.run_folder import RunFolderError, claimed, read_json
 
 __all__ = ["build_parser", "main", "parse_cases", "parse_omegas"]
 
-RECEIVER_PRESETS = ("pqn", "pqn-planner")
-DEFAULT_RECEIVER = "pqn-planner"
+RECEIVER_PRESETS = ("pqn", "pqn-planner", "mapqn")
+DEFAULT_RECEIVER = "pqn-planner"  # on the paper's scenario; "mapqn" on any other layout
+PAPER_LAYOUT = "paper"
 # Iterations of the fixed-case receivers (baseline b): one case is learnt in fewer iterations
 # than ten (measured: docs/intent_choice.md, "Budget and adaptation, measured").
 FIXED_ITERATIONS = 96
@@ -89,26 +98,45 @@ def parse_omegas(text: str) -> tuple[float, ...]:
 
 
 def parse_cases(text: str) -> tuple[str, ...]:
-    """"IDLE,LANE_LEFT@220" -> the distinct case labels (`train.evaluation.CASE_LABELS`)."""
+    """"IDLE,LANE_LEFT@220" -> the distinct case labels (checked against the layout's cases
+    by `check_cases`)."""
     labels = tuple(x.strip() for x in text.split(",") if x.strip())
-    unknown = [x for x in labels if x not in CASE_LABELS]
-    if not labels or unknown or len(set(labels)) != len(labels):
+    if not labels or len(set(labels)) != len(labels):
         raise argparse.ArgumentTypeError(
-            f"--cases takes distinct comma-separated cases of {', '.join(CASE_LABELS)}; got "
-            f"{text!r}" + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+            f"--cases takes distinct comma-separated case labels (IDLE,LANE_LEFT@220); got "
+            f"{text!r}")
     return labels
+
+
+def check_cases(cases: tuple[str, ...], env: IntentChoice) -> None:
+    """A one-line `ValueError` for `--cases` labels that are not the layout's cases."""
+    unknown = [x for x in cases if x not in env.labels]
+    if unknown:
+        raise ValueError(f"--cases: {', '.join(unknown)} not among layout "
+                         f"{env.layout.name!r}'s cases {', '.join(env.labels)}")
+
+
+def make_env(layout: str) -> IntentChoice:
+    """The paper's scenario (`IntentMerge`) or a layout's `MultiAgentMerge`, with the choice."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"--layout {layout!r} is not a layout; choose one of "
+                         f"{', '.join(LAYOUTS)}")
+    return IntentChoice(None if layout == PAPER_LAYOUT else MultiAgentMerge(LAYOUTS[layout]))
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m train.intent_choice",
-        description="The sender (AV 2) chooses its intent case from the initial configuration "
-                    "for own return + omega x the merging car's, learned jointly with a PQN "
-                    "receiver (AV 1); evaluated against the paper's random intent and every "
+        description="The sender (AV 2; a layout's senders) chooses its intent case from the "
+                    "initial configuration for own return + omega x the merging car's, learned "
+                    "jointly with a PQN receiver (AV 1; a layout's receivers: multi-agent PQN); "
+                    "evaluated against the paper's random intent and every "
                     "fixed case with its own receiver, in the JAX env and highway-env. Writes "
                     "eval.json, intent_choice.md, PNGs, and per phase config.json, metrics.csv, "
                     "checkpoint.msgpack to --out.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--layout", default=PAPER_LAYOUT, metavar="NAME",
+                        help=f"the scenario: {', '.join(LAYOUTS)} (paper: the paper's two cars)")
     parser.add_argument("--omega", type=parse_omegas, default=parse_omegas("0,0.5,1"),
                         help="the weights of the merging car's return in the sender's objective,"
                              " each in [0, 1]")
@@ -120,15 +148,18 @@ def build_parser() -> argparse.ArgumentParser:
                         help="output folder (default: runs/intent_choice-<time>)")
     parser.add_argument("--n-envs", type=_positive, default=64,
                         help="envs per run (the receivers' PQN preset at this size)")
-    parser.add_argument("--receiver", choices=RECEIVER_PRESETS, default=DEFAULT_RECEIVER,
+    parser.add_argument("--receiver", choices=RECEIVER_PRESETS, default=None,
                         help="the receivers' preset: PQN, or PQN learning also from the "
-                             "planner's demonstrations (of every case, in every run)")
+                             "planner's demonstrations (of every case, in every run), on the "
+                             f"paper's scenario (default {DEFAULT_RECEIVER}); the multi-agent "
+                             "PQN on another layout (mapqn, its default and only choice)")
     parser.add_argument("--iterations", type=_positive, default=None,
                         help="iterations of the joint phase (default: the PQN preset's)")
     parser.add_argument("--cases", type=parse_cases, default=None,
                         help="the cases the learning sender may choose from, comma-separated "
-                             "(default: all ten), e.g. IDLE,LANE_LEFT@220,FASTER@190,SLOWER@160"
-                             " (one trigger per intent: the intent vector then names the case)")
+                             "(default: all the layout's), e.g. IDLE,LANE_LEFT@220,FASTER@190,"
+                             "SLOWER@160 (one trigger per intent: the intent vector then names "
+                             "the case); a layout's cases name every sender's, joined by +")
     defaults = IntentChoiceConfig()
     parser.add_argument("--sender-epsilon-final", type=float,
                         default=defaults.sender_epsilon_final,
@@ -180,9 +211,22 @@ def rebuild_report(out: Path, log=print) -> int:
     return 0
 
 
-def phases(args: argparse.Namespace) -> list[dict]:
+def receiver_config(args: argparse.Namespace):
+    """The receivers' preset for `--layout` and `--receiver` (a one-line `ValueError` for a
+    preset that does not fit the layout)."""
+    paper = args.layout == PAPER_LAYOUT
+    name = args.receiver or (DEFAULT_RECEIVER if paper else "mapqn")
+    if paper == (name == "mapqn"):
+        raise ValueError(f"--receiver {name} does not fit --layout {args.layout}: the paper's "
+                         f"scenario takes {', '.join(RECEIVER_PRESETS[:2])}, another layout "
+                         "mapqn")
+    config = agents.preset(name, args.n_envs)
+    return config if paper else config.replace(layout=args.layout, preset=config.preset)
+
+
+def phases(args: argparse.Namespace, env: IntentChoice) -> list[dict]:
     """The training phases: {"name", "config", "variants"}."""
-    config = IntentChoiceConfig(receiver=agents.preset(args.receiver, args.n_envs))
+    config = IntentChoiceConfig(receiver=receiver_config(args))
     bandit_numbers = {"sender_epsilon_final": args.sender_epsilon_final,
                       "sender_exploration_fraction": args.sender_exploration_fraction,
                       "forgetting": args.forgetting}
@@ -190,14 +234,19 @@ def phases(args: argparse.Namespace) -> list[dict]:
         config = config.replace(**bandit_numbers)  # ValueError on a number out of range
     if args.iterations is not None:
         config = config.with_iterations(args.iterations)
-    restricted = {"cases": "+".join(args.cases)} if args.cases else {}
+    if args.cases:
+        check_cases(args.cases, env)
+    # The allowed cases of a run, "+"-joined on the paper's layout (as its runs were written),
+    # ","-joined where a case label has a "+" of its own (`env.allowed_cases`).
+    separator = "+" if env.layout.num_senders == 1 else ","
+    restricted = {"cases": separator.join(args.cases)} if args.cases else {}
     joint = [{"group": f"omega={w:g}", "mode": "learn", "omega": w, "case": None, **restricted}
              for w in args.omega] + [{"group": "paper", "mode": "paper", "omega": None,
                                       "case": None}]
     out = [{"name": "joint", "config": config, "variants": joint}]
     if args.fixed_iterations:
         fixed = [{"group": "fixed", "mode": "fixed", "omega": None, "case": k}
-                 for k in range(len(CASE_LABELS))]
+                 for k in range(env.num_arms)]
         out.append({"name": "fixed", "config": config.with_iterations(args.fixed_iterations),
                     "variants": fixed})
     return out
@@ -223,19 +272,21 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume and args.out is None:
             raise ValueError("--resume continues the run in a folder: give it as --out DIR")
         check_writable(out)
-        plan = phases(args)
+        env = make_env(args.layout)
+        plan = phases(args, env)
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     try:
         with claimed(out, existing_mode(args)) as folder:
-            return run_phases(args, plan, out, folder.stamp())
+            return run_phases(args, env, plan, out, folder.stamp())
     except (RunFolderError, CheckpointError) as error:  # the folder, or a file in it
         print(f"error: {error}", file=sys.stderr)
         return 2
 
 
-def run_phases(args: argparse.Namespace, plan: list[dict], out: Path, stamp: dict) -> int:
+def run_phases(args: argparse.Namespace, env: IntentChoice, plan: list[dict], out: Path,
+               stamp: dict) -> int:
     """Train the phases in `out`'s subfolders (each resumed or refused as the arguments say),
     evaluate every trained run, write the report; returns the exit code."""
 
@@ -249,9 +300,8 @@ def run_phases(args: argparse.Namespace, plan: list[dict], out: Path, stamp: dic
                                       validation_starts=args.validation_starts,
                                       reference_starts=0 if args.no_reference
                                       else args.reference_starts)
-    env = IntentChoice()
     work = [run_iterations(p, args) for p in plan]
-    log(f"intent choice: omegas {', '.join(f'{w:g}' for w in args.omega)}, "
+    log(f"intent choice on {args.layout}: omegas {', '.join(f'{w:g}' for w in args.omega)}, "
         f"{len(args.seeds)} seeds, {'/'.join('sharing' if s else 'no sharing' for s in sharing)};"
         f" phases: " + "; ".join(
             f"{p['name']} ({w // p['config'].num_iterations} runs x "
@@ -261,7 +311,8 @@ def run_phases(args: argparse.Namespace, plan: list[dict], out: Path, stamp: dic
         f"quiet 2-core CPU), plus compilation (~30 s per phase) and evaluation; the progress "
         f"lines measure it on this machine")
     write_json(out / "config.json", {
-        **stamp, "algorithm": "intent_choice", "omegas": list(args.omega),
+        **stamp, "algorithm": "intent_choice", "layout": args.layout,
+        "omegas": list(args.omega),
         "seeds": list(args.seeds), "sharing": list(sharing),
         "phases": [{"name": p["name"], "config": p["config"].to_dict(),
                     "variants": p["variants"]} for p in plan],
@@ -299,7 +350,7 @@ def run_phases(args: argparse.Namespace, plan: list[dict], out: Path, stamp: dic
         try:
             start = time.perf_counter()
             trainer = Trainer(plan[0]["config"], env)
-            evaluation = ev.evaluate(env, trainer.apply, params, runs, eval_config, progress=log)
+            evaluation = ev.evaluate(env, trainer, params, runs, eval_config, progress=log)
             evaluation["status"] = status
             evaluation.update(stamp)
             joint = results[0][1]

@@ -157,7 +157,9 @@ def intent_choice_figure(path: Path, summary: dict[str, Any], cases: Sequence[st
         axes[0].bar(x + (j - (len(learned) - 1) / 2) * width, 100 * np.asarray(
             row["choice_shares"]), width, label=f"omega {row['omega']:g}",
             color=plt.get_cmap("viridis")(j / max(len(learned) - 1, 1)))
-    axes[0].set_xticks(x, cases, rotation=30, ha="right", rotation_mode="anchor")
+    many = len(cases) > 12  # a layout's cases: smaller ticks, one legend entry for them all
+    axes[0].set_xticks(x, cases, rotation=90 if many else 30, ha="right",
+                       rotation_mode="anchor", fontsize=5 if many else None)
     axes[0].set_ylabel("% of (seed, start) pairs")
     axes[0].set_title("cases the trained sender chooses")
     axes[0].legend(fontsize=8)
@@ -175,8 +177,9 @@ def intent_choice_figure(path: Path, summary: dict[str, Any], cases: Sequence[st
 
     ax = axes[1]
     for k, case in enumerate(cases):
+        label = ("fixed cases (one line each)" if k == 0 else None) if many else f"fixed {case}"
         line(ax, lambda row, case=case: row.get("fixed", {}).get(case, {}).get("objective"),
-             f"fixed {case}", ":", colours[k], lw=1.0)
+             label, ":", colours[k], lw=1.0)
     line(ax, lambda row: row.get("paper", {}).get("objective"), "(a) paper: random intent",
          "s--", "black")
     line(ax, lambda row: row.get("learned", {}).get("objective"), "learned choice", "o-",

@@ -282,7 +282,8 @@ class LearnerConfig:
         if unknown or missing:
             raise ValueError(f"not a {cls.__name__}: unknown fields {unknown}, missing "
                              f"{missing}")
-        data = {name: (cls.NESTED[name].from_dict(value) if name in cls.NESTED else value)
+        data = {name: (_nested_from_dict(cls.NESTED[name], value) if name in cls.NESTED
+                       else value)
                 for name, value in data.items()}
         return cls(**data)
 
@@ -304,3 +305,13 @@ class LearnerConfig:
             elif field.name != "preset" and mine != theirs:
                 out[field.name] = (mine, theirs)
         return out
+
+
+def _nested_from_dict(kind: type[LearnerConfig], data: dict[str, Any]) -> LearnerConfig:
+    """A nested config from its dict: of `kind`, or of the subclass of `kind` its "algorithm"
+    names (the intent-choice learner's receiver is a PQN or a multi-agent PQN config)."""
+    algorithm = data.get("algorithm", kind.LEGACY_ALGORITHM)
+    for candidate in (kind, *kind.__subclasses__()):
+        if candidate.algorithm == algorithm:
+            return candidate.from_dict(data)
+    return kind.from_dict(data)  # its one-line refusal of another algorithm

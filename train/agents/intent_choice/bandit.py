@@ -1,14 +1,19 @@
 """The sender's choice: a linear contextual bandit over the intent cases, fit by discounted
 ridge regression, with epsilon-greedy exploration.
 
-An *arm* is one of the `NUM_ARMS` = 10 intent cases of `jaxmerge.scenario.CASES` (an intent
-with its trigger position). The *context* is what the sender observes of an episode's
-initial configuration (`train.agents.intent_choice.env.context_of`: the humans' jittered
-starts, (CONTEXT_DIM,) = (8,) values in [-1, 1]); its features are phi = [context, 1] (9,).
+An *arm* is one of the A senders' cases of the layout (`Layout.cases`: on the paper's,
+`NUM_ARMS` = 10, the intent cases of `jaxmerge.scenario.CASES`, an intent with its trigger
+position). The *context* is what the senders observe of an episode's initial configuration
+(`train.agents.intent_choice.env.IntentChoice.context_of`: the humans' jittered starts, two
+values in [-1, 1] per human; (CONTEXT_DIM,) = (8,) on the paper's layout); its features are
+phi = [context, 1] (F = context + 1 values). The shapes are read from the arrays, so one
+module serves every layout; `init` makes them.
 
 The model predicts, per arm a, the two returns of the episode the arm starts, linearly:
 
-    [sender's return, receiver's return] ~ phi^T W_a,   W_a (9, 2)      (reward units)
+    [senders' return, receivers' return] ~ phi^T W_a,   W_a (F, 2)      (reward units)
+
+(each the mean over the layout's senders, and over its receivers: the paper's AV 2 and AV 1)
 
 and the sender's objective of arm a is their weighted sum with its omega in [0, 1]:
 
@@ -23,8 +28,8 @@ personalized news article recommendation"; with exponential forgetting, Russac e
 "Weighted linear bandits for non-stationary environments"): after every iteration of the
 joint loop, with the (context, arm, returns) of the episodes that finished in it,
 
-    A_a <- forgetting A_a + sum_e [a_e = a] phi_e phi_e^T        (9, 9)
-    B_a <- forgetting B_a + sum_e [a_e = a] phi_e y_e^T          (9, 2), y_e the two returns
+    A_a <- forgetting A_a + sum_e [a_e = a] phi_e phi_e^T        (F, F)
+    B_a <- forgetting B_a + sum_e [a_e = a] phi_e y_e^T          (F, 2), y_e the two returns
     W_a = (A_a + ridge D)^-1 B_a,   D = diag(1, ..., 1, BIAS_RIDGE_SHARE)
 
 i.e. the exact ridge regression of each arm's returns on its contexts, every episode weighted
@@ -37,7 +42,7 @@ return) is penalised `BIAS_RIDGE_SHARE` as much, so that a little-played arm's m
 shrunk towards 0.
 
 Exploration: epsilon-greedy, epsilon linear from `epsilon_initial` to `epsilon_final` over
-the first `exploration_fraction` of the iterations (an explored arm is uniform over the 10);
+the first `exploration_fraction` of the iterations (an explored arm is uniform over the A);
 greedy: argmax_a Q(phi, a), ties to the lowest index. A run may restrict the sender to some
 arms (`allowed`, e.g. one trigger per intent): it explores and chooses among them only.
 """
@@ -50,6 +55,7 @@ import jax.numpy as jnp
 
 from jaxmerge import scenario as sc
 
+# The paper's layout's sizes (`init`'s defaults): its 10 cases, its 4 humans' two offsets.
 NUM_ARMS = len(sc.CASES)
 CONTEXT_DIM = 2 * sc.NUM_HUMANS  # each human's start offset and speed offset
 NUM_FEATURES = CONTEXT_DIM + 1  # phi = [context, 1]
@@ -59,8 +65,8 @@ BIAS_RIDGE_SHARE = 1e-3
 
 @flax.struct.dataclass
 class BanditParams:
-    """The policy the env reads: weights (NUM_ARMS, NUM_FEATURES, 2), W_a of every arm
-    (column 0 predicts the sender's return, column 1 the receiver's; reward units)."""
+    """The policy the env reads: weights (A, F, 2), W_a of every arm (column 0 predicts the
+    senders' return, column 1 the receivers'; reward units)."""
 
     weights: jax.Array
 
@@ -70,9 +76,9 @@ class BanditState:
     """The regression's sufficient statistics, discounted, and the fit they give.
 
     Attributes:
-        gram: (NUM_ARMS, NUM_FEATURES, NUM_FEATURES) A_a.
-        moment: (NUM_ARMS, NUM_FEATURES, 2) B_a.
-        count: (NUM_ARMS,) discounted number of episodes per arm (for reports).
+        gram: (A, F, F) A_a.
+        moment: (A, F, 2) B_a.
+        count: (A,) discounted number of episodes per arm (for reports).
         params: W = the ridge solution of the statistics.
     """
 
@@ -95,39 +101,41 @@ class BanditHyper:
 
 
 def features(context: jax.Array) -> jax.Array:
-    """phi = [context, 1]: (..., CONTEXT_DIM) -> (..., NUM_FEATURES)."""
+    """phi = [context, 1]: (..., context) -> (..., F = context + 1)."""
     return jnp.concatenate([context, jnp.ones(context.shape[:-1] + (1,), context.dtype)], -1)
 
 
-def init() -> BanditState:
-    """No data: every arm predicts 0 for both returns."""
+def init(num_arms: int = NUM_ARMS, context_dim: int = CONTEXT_DIM) -> BanditState:
+    """No data: every one of `num_arms` arms predicts 0 for both returns, from contexts of
+    `context_dim` values (defaults: the paper's layout's)."""
+    f = context_dim + 1
     return BanditState(
-        gram=jnp.zeros((NUM_ARMS, NUM_FEATURES, NUM_FEATURES), jnp.float32),
-        moment=jnp.zeros((NUM_ARMS, NUM_FEATURES, len(TARGETS)), jnp.float32),
-        count=jnp.zeros((NUM_ARMS,), jnp.float32),
-        params=BanditParams(jnp.zeros((NUM_ARMS, NUM_FEATURES, len(TARGETS)), jnp.float32)))
+        gram=jnp.zeros((num_arms, f, f), jnp.float32),
+        moment=jnp.zeros((num_arms, f, len(TARGETS)), jnp.float32),
+        count=jnp.zeros((num_arms,), jnp.float32),
+        params=BanditParams(jnp.zeros((num_arms, f, len(TARGETS)), jnp.float32)))
 
 
 def predict(params: BanditParams, context: jax.Array) -> jax.Array:
-    """(..., NUM_ARMS, 2) predicted [sender's, receiver's] return of every arm."""
+    """(..., A, 2) predicted [senders', receivers'] return of every arm."""
     return jnp.einsum("...f,afk->...ak", features(context), params.weights)
 
 
 def values(params: BanditParams, context: jax.Array, omega: jax.Array) -> jax.Array:
-    """(..., NUM_ARMS) Q(phi, a): predicted sender's return + omega x receiver's."""
+    """(..., A) Q(phi, a): predicted senders' return + omega x receivers'."""
     predicted = predict(params, context)
     return predicted[..., 0] + jnp.asarray(omega)[..., None] * predicted[..., 1]
 
 
-def all_arms() -> jax.Array:
-    """(NUM_ARMS,) bool, every arm allowed."""
-    return jnp.ones((NUM_ARMS,), bool)
+def all_arms(num_arms: int = NUM_ARMS) -> jax.Array:
+    """(num_arms,) bool, every arm allowed."""
+    return jnp.ones((num_arms,), bool)
 
 
 def greedy(params: BanditParams, context: jax.Array, omega: jax.Array,
            allowed: jax.Array | None = None) -> jax.Array:
-    """(...) int32 argmax_a Q(phi, a) over the `allowed` arms ((NUM_ARMS,) bool, default
-    all; ties: the lowest case index)."""
+    """(...) int32 argmax_a Q(phi, a) over the `allowed` arms ((A,) bool, default all; ties:
+    the lowest case index)."""
     q = values(params, context, omega)
     if allowed is not None:
         q = jnp.where(allowed, q, -jnp.inf)
@@ -136,15 +144,16 @@ def greedy(params: BanditParams, context: jax.Array, omega: jax.Array,
 
 def choose(key: jax.Array, params: BanditParams, context: jax.Array, omega: jax.Array,
            epsilon: jax.Array, allowed: jax.Array | None = None) -> jax.Array:
-    """() int32 epsilon-greedy arm for one context (CONTEXT_DIM,), among the `allowed` arms
-    ((NUM_ARMS,) bool, default all; an explored arm is uniform over them)."""
-    allowed = all_arms() if allowed is None else allowed
+    """() int32 epsilon-greedy arm for one context, among the `allowed` arms ((A,) bool,
+    default all; an explored arm is uniform over them)."""
+    num_arms = params.weights.shape[0]
+    allowed = all_arms(num_arms) if allowed is None else allowed
     coin_key, arm_key = jax.random.split(key)
     explore = jax.random.uniform(coin_key) < epsilon
     # All arms: `randint`, the draw of the runs recorded before arms could be restricted.
     random_arm = jnp.where(
-        allowed.all(), jax.random.randint(arm_key, (), 0, NUM_ARMS, jnp.int32),
-        jax.random.choice(arm_key, NUM_ARMS, p=allowed / allowed.sum()).astype(jnp.int32))
+        allowed.all(), jax.random.randint(arm_key, (), 0, num_arms, jnp.int32),
+        jax.random.choice(arm_key, num_arms, p=allowed / allowed.sum()).astype(jnp.int32))
     return jnp.where(explore, random_arm, greedy(params, context, omega, allowed))
 
 
@@ -158,7 +167,7 @@ def epsilon(t: jax.Array, hyper: BanditHyper) -> jax.Array:
 
 def solve(gram: jax.Array, moment: jax.Array, ridge: jax.Array) -> BanditParams:
     """W_a = (A_a + ridge D)^-1 B_a for every arm."""
-    penalty = jnp.ones((NUM_FEATURES,), jnp.float32).at[-1].set(BIAS_RIDGE_SHARE)
+    penalty = jnp.ones((gram.shape[-1],), jnp.float32).at[-1].set(BIAS_RIDGE_SHARE)
     regularised = gram + ridge * jnp.diag(penalty)
     return BanditParams(jnp.linalg.solve(regularised, moment))
 
@@ -168,14 +177,14 @@ def update(state: BanditState, context: jax.Array, arm: jax.Array, target: jax.A
     """One iteration's data folded in (see the module docstring).
 
     Args:
-        context: (E, CONTEXT_DIM) the episodes' contexts.
+        context: (E, context) the episodes' contexts.
         arm: (E,) int the arms they were started with.
-        target: (E, 2) their [sender's, receiver's] returns.
+        target: (E, 2) their [senders', receivers'] returns.
         weight: (E,) 1 for an episode to learn from, 0 for none (e.g. no episode ended in
             that slot of the rollout, or learning is off).
     """
     phi = features(context.astype(jnp.float32))
-    assigned = jax.nn.one_hot(arm, NUM_ARMS, dtype=jnp.float32) * weight[:, None]  # (E, A)
+    assigned = jax.nn.one_hot(arm, state.count.shape[0], dtype=jnp.float32) * weight[:, None]
     gram = hyper.forgetting * state.gram + jnp.einsum("ea,ef,eg->afg", assigned, phi, phi)
     moment = hyper.forgetting * state.moment + jnp.einsum("ea,ef,ek->afk", assigned, phi,
                                                           target.astype(jnp.float32))

@@ -13,14 +13,17 @@ import dataclasses
 from typing import ClassVar
 
 from train.agents.config_base import POSITIVE, SHARE, UNIT, LearnerConfig
+from train.agents.mapqn.config import MAPQNConfig  # noqa: F401 (a receiver `from_dict` may name)
 from train.agents.pqn.config import PQNConfig, pqn
 
 
 @dataclasses.dataclass(frozen=True)
 class IntentChoiceConfig(LearnerConfig):
     """Attributes:
-        receiver: AV 1's learner, PQN (`train.agents.pqn`); default the `pqn(64)` preset
-            (64 envs, 160 iterations of 4-step rollouts: 40,960 env steps per run).
+        receiver: the receivers' learner: PQN (`train.agents.pqn`) for the paper's AV 1,
+            default the `pqn(64)` preset (64 envs, 160 iterations of 4-step rollouts: 40,960
+            env steps per run); or the multi-agent PQN (`MAPQNConfig`, `train.agents.mapqn`)
+            for a layout's receivers, whose `layout` is then the scenario's.
         sender_epsilon_initial, sender_epsilon_final: the sender's exploration rate at the
             start and after its decay (linear over the first `sender_exploration_fraction` of
             the iterations); an explored case is uniform over the 10.
@@ -91,7 +94,7 @@ class IntentChoiceConfig(LearnerConfig):
         return self.receiver.derived()
 
     def static_key(self) -> tuple:
-        """The receiver's static fields (the bandit's shapes are constants)."""
+        """The receivers' static fields (the bandit's shapes follow their layout)."""
         return ("intent_choice", self.receiver.static_key())
 
     def with_iterations(self, num_iterations: int) -> IntentChoiceConfig:
@@ -102,13 +105,19 @@ class IntentChoiceConfig(LearnerConfig):
                             preset=self.preset)
 
     def params_template(self, obs_dim: int, num_actions: int):
-        """The shapes of one run's policy, `Trainer`'s `result_params` (`train.checkpoint`)."""
+        """The shapes of one run's policy, `Trainer`'s `result_params` (`train.checkpoint`;
+        `obs_dim` is the receivers' network input). The bandit's: the paper's 10 cases and 8
+        context values, or those of the receivers' layout."""
         import jax
 
+        from jaxmerge.layout import LAYOUTS
         from train.agents.intent_choice import bandit
         from train.networks import init_params, make_q_network
 
+        layout = getattr(self.receiver, "layout", None)  # a multi-agent receiver's
+        sizes = (() if layout is None else
+                 (len(LAYOUTS[layout].cases), 2 * LAYOUTS[layout].num_humans))
         network = make_q_network(num_actions, self.hidden_sizes, self.layer_norm)
         return jax.eval_shape(lambda: {
             "receiver": init_params(network, jax.random.key(0), obs_dim),
-            "sender": bandit.init().params})
+            "sender": bandit.init(*sizes).params})

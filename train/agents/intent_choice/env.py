@@ -1,30 +1,37 @@
-"""`IntentChoice`: `jaxmerge.IntentMerge` whose episodes start with the sender's chosen intent.
+"""`IntentChoice`: a merge env whose episodes start with the senders' chosen case.
 
-At every reset the sender (AV 2) sees the initial configuration (the humans' jittered starts:
-`context_of`), picks one of the 10 intent cases of `scenario.CASES` (an intent with its
-trigger position), and commits to it: the episode is `IntentMerge.reset_case(key, case)`,
-so the existing sender rule executes it and the receiver observes it when sharing is on
-(zeros otherwise), exactly as in the paper's scenario. How it picks, per run (`params.mode`):
+The base env is the paper's `jaxmerge.IntentMerge` (default; one receiver, AV 1, and one
+sender, AV 2) or a layout's `jaxmerge.env.MultiAgentMerge` (K receivers, M senders). At every
+reset the senders see the initial configuration (the humans' jittered starts: `context_of`),
+pick one of the layout's senders' cases (`Layout.cases`: on the paper's layout the 10 intent
+cases of `scenario.CASES`, an intent with its trigger position; on a layout with M senders
+one (intent, trigger) per sender), and commit to it: the episode is the base env's
+`reset_case(key, case)`, so the existing sender rule executes it and the receivers observe
+it when sharing is on (zeros otherwise), exactly as in the layout's scenario. How they pick,
+per run (`params.mode`):
 
 - `LEARN`: epsilon-greedy on the bandit carried in `params.sender` (`bandit.choose`), for
-  the objective own return + `params.omega` x receiver's return, among `params.allowed`
-  (all ten cases unless a run restricts them);
-- `PAPER`: the paper's training distribution (intent uniform over the four, then its trigger
-  uniform over its three: `PAPER_CASE_PROBABILITIES`), the baseline "intent drawn at random";
+  the objective senders' return + `params.omega` x receivers' return (each the mean over the
+  layout's senders, and over its receivers), among `params.allowed` (every case unless a run
+  restricts them);
+- `PAPER`: the layout's own draw of the senders' intents and triggers
+  (`Layout.case_weights`; on the paper's layout the intent uniform over the four, then its
+  trigger uniform over its three), the baseline "intent drawn at random";
 - `FIXED`: always `params.case`.
 
 Everything the choice needs is a traced input (`ChoiceParams`), so one compiled program
 serves every mode, omega and bandit: nothing re-compiles per choice.
 
-The humans' start depends on the reset key only, not on the case (`IntentMerge.reset_case`
-draws it from the key before it reads the case), so the context is read from the start of
-case 0 and the chosen case's start has the same humans; a run's episodes with the same key
-have the same humans whatever the sender picks.
+The humans' start depends on the reset key only, not on the case (`reset_case` draws it from
+the key before it reads the case), so the context is read from the start of case 0 and the
+chosen case's start has the same humans; a run's episodes with the same key have the same
+humans whatever the senders pick.
 
-`step` is `IntentMerge.auto_reset(env.transition(...), this env's reset)`: `info` gains the
-finished episode's `episode_case` (int), `episode_context` (CONTEXT_DIM,) and
-`episode_sender_crashed` beside the base env's `episode_return` (the receiver's) and
-`episode_sender_return`, so that PQN's `Trainer.step_with_rollout` hands them back.
+`step` is the base env's `auto_reset(env.transition(...), this env's reset)`: `info` gains the
+finished episode's `episode_case` (int), `episode_context` (context_dim,) and
+`episode_sender_crashed` (a sender crashed) beside the base env's `episode_return` (the
+receivers') and `episode_sender_return` (the senders'), so that the receivers' trainer
+(PQN's or the multi-agent PQN's `step_with_rollout`) hands them back.
 """
 
 from __future__ import annotations
@@ -39,44 +46,28 @@ import numpy as np
 
 from jaxmerge import IntentMerge
 from jaxmerge import scenario as sc
+from jaxmerge.env import MultiAgentMerge
+from jaxmerge.layout import case_label
 from jaxmerge.state import EnvParams, EnvState
 from train.agents.intent_choice import bandit
-from train.evaluation import CASE_LABELS
 
 MODES = ("learn", "paper", "fixed")
 LEARN, PAPER, FIXED = range(len(MODES))
 SENDER_STREAM = 0x5E2D  # fold_in tag of the sender's draws (the reset key itself draws humans)
-
-# P(case) under the paper's training draw (`IntentMerge.reset`): IDLE 1/4, every other case
-# 1/12. The "paper setting" baseline is evaluated with these weights.
-PAPER_CASE_PROBABILITIES = np.array(
-    [1.0 / len(sc.INTENTS) / max(len(sc.TRIGGERS[intent]), 1) for intent, _ in sc.CASES])
-
-_HUMAN_S = np.array([s for _, s, _ in sc.HUMAN_STARTS])
-_HUMAN_SPEED = np.array([v for _, _, v in sc.HUMAN_STARTS])
-# The humans start on a-b lanes, which begin at x = 0: their x is their s along the lane.
-assert all(sc.LANES[lane].x0 == 0.0 and not sc.LANES[lane].sine for lane, _, _ in
-           sc.HUMAN_STARTS)
+# The info entries of a finished episode that the receivers' trainer keeps for the senders.
+EPISODE_INFO = ("episode_case", "episode_context", "episode_sender_return",
+                "episode_sender_crashed")
 
 
-def allowed_cases(run: dict[str, Any]) -> list[int] | None:
-    """The case indices a run's sender may choose from: its "cases" ("+"-joined labels of
-    `scenario.CASES`, e.g. "IDLE+LANE_LEFT@220"), or None (all) where it has none."""
+def allowed_cases(run: dict[str, Any], labels: Sequence[str]) -> list[int] | None:
+    """The case indices a run's senders may choose from: its "cases" ("+"-joined labels of
+    the layout's cases, `labels`, e.g. "IDLE+LANE_LEFT@220"), or None (all) where it has
+    none. (A case of several senders is itself "+"-joined: the run's "cases" then separates
+    cases with ",".)"""
     if not run.get("cases"):
         return None
-    return [CASE_LABELS.index(label) for label in run["cases"].split("+")]
-
-
-def context_of(state: EnvState) -> jax.Array:
-    """(CONTEXT_DIM,) = (8,) float32, what the sender sees of an episode's start: the four
-    humans' start offsets from their nominal s (/ HUMAN_S_JITTER = 5 m), then their speed
-    offsets (/ HUMAN_SPEED_JITTER = 1 m/s), each in [-1, 1] (0 at the nominal start).
-    Read back from the state at the reset (before any step)."""
-    humans = slice(2, 2 + sc.NUM_HUMANS)
-    s = state.vehicles.position[humans, 0]
-    speed = state.vehicles.speed[humans]
-    return jnp.concatenate([(s - _HUMAN_S) / sc.HUMAN_S_JITTER,
-                            (speed - _HUMAN_SPEED) / sc.HUMAN_SPEED_JITTER]).astype(jnp.float32)
+    separator = "," if "," in run["cases"] or any("+" in label for label in labels) else "+"
+    return [list(labels).index(label) for label in run["cases"].split(separator)]
 
 
 @flax.struct.dataclass
@@ -86,13 +77,12 @@ class ChoiceParams:
     Attributes:
         env: the base env's params (sharing, jitter).
         mode: () int32, `LEARN`, `PAPER` or `FIXED`.
-        case: () int32, the case of `FIXED` (index into `scenario.CASES`).
+        case: () int32, the case of `FIXED` (index into the layout's cases).
         omega: () float32 in [0, 1], the weight of the receiver's return in the sender's
             objective (`LEARN`).
         sender: the bandit's parameters (`LEARN`), set by the trainer every iteration.
         epsilon: () float32, the sender's exploration rate (`LEARN`), set likewise.
-        allowed: (NUM_ARMS,) bool, the cases the sender may choose from (`LEARN`; default
-            all ten).
+        allowed: (A,) bool, the cases the senders may choose from (`LEARN`; default all).
     """
 
     env: EnvParams
@@ -111,7 +101,7 @@ class ChoiceState:
     Attributes:
         env: `jaxmerge` `EnvState`.
         case: () int32 the case chosen at this episode's reset.
-        context: (CONTEXT_DIM,) float32 the context it was chosen from.
+        context: (context_dim,) float32 the context it was chosen from.
     """
 
     env: EnvState
@@ -120,82 +110,134 @@ class ChoiceState:
 
 
 class IntentChoice:
-    """The scenario with the sender's choice at every reset (see the module docstring).
+    """A layout's scenario with the senders' choice at every reset (module docstring).
 
     Args:
-        env: the base env (default `jaxmerge.IntentMerge()`).
+        env: the base env: `jaxmerge.IntentMerge()` (default; the paper's scenario, one
+            receiver) or a `jaxmerge.env.MultiAgentMerge` of any layout (K receivers).
     """
 
-    def __init__(self, env: IntentMerge | None = None):
+    def __init__(self, env: IntentMerge | MultiAgentMerge | None = None):
         self.env = IntentMerge() if env is None else env
+        if not isinstance(self.env, IntentMerge | MultiAgentMerge):
+            raise TypeError(f"IntentChoice needs an IntentMerge or a MultiAgentMerge, got "
+                            f"{type(self.env).__name__}")
+        self.multi_agent = isinstance(self.env, MultiAgentMerge)
+        self.layout = layout = self.env.layout
+        if layout.num_senders < 1:
+            raise ValueError(f"layout {layout.name!r} has no senders: no intent to choose")
         self.num_actions = self.env.num_actions
-        self.obs_dim = self.env.obs_dim
+        self.cases = layout.cases
+        self.labels = tuple(case_label(case) for case in self.cases)
+        self.num_arms = len(self.cases)
+        self.case_probabilities = layout.case_weights()  # (A,), the `PAPER` mode's draw
+        humans = layout.humans
+        self.context_dim = 2 * len(humans)
+        self.context_labels = tuple(f"{name}: start offset" for name in self.human_names) + \
+            tuple(f"{name}: speed offset" for name in self.human_names)
+        self._humans = layout.group_slices()["humans"]
+        self._senders = layout.group_slices()["senders"]
+        # Each human's nominal x (every lane runs along +x: x = the lane's x0 + s) and speed,
+        # and the half-widths of its jitter (1 where it has none: its offset is then 0).
+        self._human_x = np.array([sc.LANES[h.lane].x0 + h.s for h in humans])
+        self._human_speed = np.array([h.speed for h in humans])
+        self._s_scale = np.array([h.s_jitter or 1.0 for h in humans])
+        self._speed_scale = np.array([h.speed_jitter or 1.0 for h in humans])
+        if self.multi_agent:
+            self.num_agents, self.obs_shape = self.env.num_agents, self.env.obs_shape
+        else:
+            self.obs_dim = self.env.obs_dim
+
+    @property
+    def human_names(self) -> tuple[str, ...]:
+        """Each human as the context labels name it: "human 1 (left lane, 70 m)"."""
+        def lane_name(lane: int) -> str:
+            start, _, index = sc.LANE_INDICES[lane]
+            return "ramp" if start in "jk" else ("left", "right", "merge")[index] + " lane"
+
+        return tuple(f"human {i + 1} ({lane_name(h.lane)}, {h.s:g} m)"
+                     for i, h in enumerate(self.layout.humans))
 
     @property
     def default_params(self) -> ChoiceParams:
-        """The paper's setting (`PAPER`), with sharing, before any learning."""
+        """The layout's own draw (`PAPER`), with sharing, before any learning."""
         return self.params(mode="paper")
+
+    def context_of(self, state: EnvState) -> jax.Array:
+        """(context_dim,) float32, what the senders see of an episode's start: each human's
+        start offset from its nominal x (/ its s jitter, 5 m on the shipped layouts), then its
+        speed offset (/ its speed jitter, 1 m/s), each in [-1, 1] (0 at the nominal start).
+        Read back from the state at the reset (before any step)."""
+        x = state.vehicles.position[self._humans, 0]
+        speed = state.vehicles.speed[self._humans]
+        return jnp.concatenate([(x - self._human_x) / self._s_scale,
+                                (speed - self._human_speed) / self._speed_scale]
+                               ).astype(jnp.float32)
+
+    def avail_actions(self, state: ChoiceState):
+        """(K, A) bool, the receivers' available actions (a layout's base env only)."""
+        return self.env.avail_actions(state.env)
 
     def params(self, mode: str = "paper", case: int | None = None, omega: float | None = None,
                sharing: bool = True, cases: Sequence[int] | None = None) -> ChoiceParams:
         """One run's params from its description (the bandit untrained, epsilon 1); `cases`
-        (indices into `scenario.CASES`, mode "learn" only) restricts the sender's choice."""
+        (indices into the layout's cases, mode "learn" only) restricts the senders' choice."""
+        arms = self.num_arms
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if (mode == "fixed") != (case is not None):
             raise ValueError(f"a case is given with mode 'fixed' and only then (mode {mode!r}, "
                              f"case {case!r})")
-        if case is not None and not 0 <= case < bandit.NUM_ARMS:
-            raise ValueError(f"case must index scenario.CASES (0..{bandit.NUM_ARMS - 1}), got "
-                             f"{case}")
+        if case is not None and not 0 <= case < arms:
+            raise ValueError(f"case must index the layout's cases (0..{arms - 1}), got {case}")
         if omega is not None and not 0.0 <= omega <= 1.0:
             raise ValueError(f"omega must lie in [0, 1], got {omega}")
         if cases is not None:
             if mode != "learn":
                 raise ValueError(f"cases restrict a learning sender only (mode {mode!r})")
-            if not cases or not all(0 <= k < bandit.NUM_ARMS for k in cases):
-                raise ValueError(f"cases must be a non-empty list of indices into "
-                                 f"scenario.CASES (0..{bandit.NUM_ARMS - 1}), got {cases}")
-        allowed = (np.ones(bandit.NUM_ARMS, bool) if cases is None
-                   else np.isin(np.arange(bandit.NUM_ARMS), list(cases)))
+            if not cases or not all(0 <= k < arms for k in cases):
+                raise ValueError(f"cases must be a non-empty list of indices into the layout's "
+                                 f"cases (0..{arms - 1}), got {cases}")
+        allowed = (np.ones(arms, bool) if cases is None
+                   else np.isin(np.arange(arms), list(cases)))
         return ChoiceParams(
             env=self.env.default_params.replace(sharing=jnp.asarray(bool(sharing))),
             mode=jnp.asarray(MODES.index(mode), jnp.int32),
             case=jnp.asarray(0 if case is None else case, jnp.int32),
             omega=jnp.asarray(0.0 if omega is None else omega, jnp.float32),
-            sender=bandit.init().params, epsilon=jnp.asarray(1.0, jnp.float32),
-            allowed=jnp.asarray(allowed))
+            sender=bandit.init(arms, self.context_dim).params,
+            epsilon=jnp.asarray(1.0, jnp.float32), allowed=jnp.asarray(allowed))
 
     def run_params(self, run: dict[str, Any]) -> ChoiceParams:
         """The params of a `train.experiment` run: {"sharing", "mode", "case", "omega"}, and
-        "cases" (the allowed cases' labels, "+"-joined) where the sender is restricted."""
+        "cases" (the allowed cases' labels) where the senders are restricted."""
         return self.params(mode=run["mode"], case=run.get("case"), omega=run.get("omega"),
-                           sharing=run["sharing"], cases=allowed_cases(run))
+                           sharing=run["sharing"], cases=allowed_cases(run, self.labels))
 
     # ------------------------------------------------------------------ the choice
     def choose(self, key: jax.Array, context: jax.Array, params: ChoiceParams) -> jax.Array:
-        """() int32 the case the sender picks for this context (by `params.mode`)."""
+        """() int32 the case the senders pick for this context (by `params.mode`)."""
         learn_key, paper_key = jax.random.split(key)
         learned = bandit.choose(learn_key, params.sender, context, params.omega, params.epsilon,
                                 params.allowed)
-        paper = jax.random.choice(paper_key, bandit.NUM_ARMS,
-                                  p=jnp.asarray(PAPER_CASE_PROBABILITIES, jnp.float32))
+        paper = jax.random.choice(paper_key, self.num_arms,
+                                  p=jnp.asarray(self.case_probabilities, jnp.float32))
         return jnp.select([params.mode == LEARN, params.mode == PAPER],
                           [learned, paper.astype(jnp.int32)], params.case)
 
     def reset(self, key: jax.Array, params: ChoiceParams):
-        """A jittered start (from `key`, as `IntentMerge.reset_case`), the sender's choice
-        from its context, and that case's start. Returns (obs (obs_dim,), ChoiceState)."""
+        """A jittered start (from `key`, as the base env's `reset_case`), the senders' choice
+        from its context, and that case's start. Returns (obs, ChoiceState)."""
         _, start = self.env.reset_case(key, 0, params.env)  # the humans: the key's only
-        context = context_of(start)
+        context = self.context_of(start)
         case = self.choose(jax.random.fold_in(key, SENDER_STREAM), context, params)
         return self.reset_case(key, case, params, context)
 
     def reset_case(self, key: jax.Array, case, params: ChoiceParams,
                    context: jax.Array | None = None):
-        """`IntentMerge.reset_case(key, case, params.env)` as this env's (obs, ChoiceState)."""
+        """The base env's `reset_case(key, case, params.env)` as this env's (obs, ChoiceState)."""
         obs, state = self.env.reset_case(key, case, params.env)
-        context = context_of(state) if context is None else context
+        context = self.context_of(state) if context is None else context
         return obs, ChoiceState(env=state, case=jnp.asarray(case, jnp.int32), context=context)
 
     def step(self, key: jax.Array, state: ChoiceState, action, params: ChoiceParams):
@@ -206,8 +248,9 @@ class IntentChoice:
         obs, env_state, reward, terminated, truncated, info = self.env.auto_reset(
             transition, (reset_obs, reset_state.env))
         done = info["done"]
+        crashed = transition[1].vehicles.crashed
         info = dict(info, episode_case=state.case, episode_context=state.context,
-                    episode_sender_crashed=transition[1].vehicles.crashed[1])
+                    episode_sender_crashed=jnp.any(crashed[self._senders]))
         state = ChoiceState(env=env_state,
                             case=jnp.where(done, reset_state.case, state.case),
                             context=jnp.where(done, reset_state.context, state.context))

@@ -1,7 +1,8 @@
 """The evaluation that answers the question: which intent should the sender share, and how
 does that change with how much it cares about the merging car (omega)?
 
-Runs (a seed in a scenario, one of three modes; `IntentChoice`):
+Runs (a seed in a scenario, one of three modes; `IntentChoice`, on the paper's scenario or
+any layout):
 - `learn` at each omega: the jointly trained sender (its bandit, greedy) and receiver;
 - `paper`: a receiver trained on the paper's random intents, baseline (a);
 - `fixed` case k: a receiver trained on case k only, baselines (b) and (c).
@@ -9,14 +10,16 @@ Runs (a seed in a scenario, one of three modes; `IntentChoice`):
 Every run is evaluated on the same `num_starts` jittered starts (common random numbers; the
 evaluation's own key, apart from training's), each started with the case its sender picks
 there (`learn`: argmax of the bandit's objective for the start's context; `fixed`: k;
-`paper`: every case of the start, weighted as the paper draws them,
-`env.PAPER_CASE_PROBABILITIES`), the receiver greedy (argmax Q), one episode each, in the JAX
-env. Per episode: both cars' returns (reward units) and crashes.
+`paper`: every case of the start, weighted as the layout draws them,
+`IntentChoice.case_probabilities`), the receivers greedy, one episode each, in the JAX env.
+Per episode: the senders' and the receivers' returns (reward units; on a layout each the
+mean over its senders, and over its receivers) and crashes (a sender, a receiver).
 
 Cross-check: the first `reference_starts` starts of every `learn` and `paper` run again in
-highway-env (`jaxmerge.reference.IntentMergeEnv`, the start as an explicit `Scenario`, the
-Q-network in numpy), each with the case its JAX episode had; their returns are compared with
-the JAX episodes'.
+highway-env, each with the case its JAX episode had; their returns are compared with the JAX
+episodes'. The paper's scenario: `jaxmerge.reference.IntentMergeEnv`, the start as an explicit
+`Scenario`, the Q-network in numpy; a layout: `MultiAgentMergeEnv` from the start's
+`layout.Episode`, through `train.agents.mapqn.reference.reference_episodes`.
 
 The figures over seeds: `summary.py`; the tables and figures: `report.py`.
 """
@@ -34,19 +37,15 @@ import numpy as np
 
 from jaxmerge import scenario as sc
 from train.agents.intent_choice import bandit
-from train.agents.intent_choice.env import (
-    PAPER_CASE_PROBABILITIES,
-    IntentChoice,
-    allowed_cases,
-    context_of,
-)
-from train.agents.intent_choice.summary import CONTEXT_LABELS, summarise
-from train.episodes import greedy_gymnax_episode
-from train.evaluation import CASE_LABELS
+from train.agents.intent_choice.env import IntentChoice, allowed_cases
+from train.agents.intent_choice.summary import summarise
+from train.episodes import greedy_episode, greedy_gymnax_episode
 from train.networks import numpy_q_values
 
 FIELDS = ("sender_return", "receiver_return", "sender_crashed", "receiver_crashed", "length",
           "merged")
+
+
 @dataclasses.dataclass(frozen=True)
 class ChoiceEvalConfig:
     """Attributes:
@@ -72,18 +71,39 @@ class ChoiceEvalConfig:
 
 # ------------------------------------------------------------------------------ episodes
 def jittered_starts(env: IntentChoice, num: int, seed: int) -> dict[str, Any]:
-    """`num` jittered starts from `seed`: {"keys": (num,) keys, "context": (num, 8), "s":
-    (num, 4) the humans' s (m), "speed": (num, 4) their speeds (m/s)}."""
+    """`num` jittered starts from `seed`: {"keys": (num,) keys, "context": (num, D), "s":
+    (num, H) the humans' s along their lanes (m), "speed": (num, H) their speeds (m/s)}."""
     keys = jax.random.split(jax.random.key(seed), num)
     params = env.env.default_params
+    humans = env.layout.group_slices()["humans"]
+    x0 = np.array([sc.LANES[h.lane].x0 for h in env.layout.humans])
 
     def one(key):
         state = env.env.reset_case(key, 0, params)[1]
-        return context_of(state), state.vehicles.position[2:, 0], state.vehicles.speed[2:]
+        return (env.context_of(state), state.vehicles.position[humans, 0] - x0,
+                state.vehicles.speed[humans])
 
     context, s, speed = jax.device_get(jax.jit(jax.vmap(one))(keys))
     return {"keys": keys, "context": np.asarray(context), "s": np.asarray(s, np.float64),
             "speed": np.asarray(speed, np.float64)}
+
+
+def layout_episode(env: IntentChoice, policy: Callable, params, obs, state,
+                   max_steps: int) -> dict[str, jax.Array]:
+    """One greedy episode of a layout's K receivers (`train.episodes.greedy_episode`) as this
+    evaluation's fields: "return" and "sender_return" (the means over the receivers, and over
+    the senders), "crashed" and "sender_crashed" (one of them crashed), "length" (the longest
+    receiver's), "merged" (the share of receivers that merged: merge success), "actions"
+    (max_steps, K)."""
+    episode = greedy_episode(env.env, policy, params, obs, state, max_steps, senders=True)
+    senders = env.layout.group_slices()["senders"]
+    return {"return": jnp.mean(episode["return"]),
+            "sender_return": jnp.mean(episode["sender_return"]),
+            "crashed": jnp.any(episode["crashed"]),
+            "sender_crashed": jnp.any(episode["vehicle_crashed"][senders]),
+            "length": jnp.max(episode["length"]),
+            "merged": jnp.mean(episode["merged"].astype(jnp.float32)),
+            "actions": episode["actions"]}
 
 
 class EpisodeRunner:
@@ -93,11 +113,13 @@ class EpisodeRunner:
 
     Args:
         env: the `IntentChoice` env (its base env runs the episodes).
-        apply_fn: the receiver's `(params, obs (..., obs_dim)) -> (..., num_actions)`.
+        trainer: the runs' `train.agents.intent_choice.train.Trainer`: its receivers'
+            Q-network (the paper's scenario, `greedy_gymnax_episode` through the env's own
+            `step`) or their greedy policy (a layout, `layout_episode`).
     """
 
-    def __init__(self, env: IntentChoice, apply_fn: Callable, max_steps: int,
-                 batch_runs: int, batch_starts: int):
+    def __init__(self, env: IntentChoice, trainer, max_steps: int, batch_runs: int,
+                 batch_starts: int):
         base = env.env
         self.batch_runs, self.batch_starts = batch_runs, batch_starts
 
@@ -106,8 +128,11 @@ class EpisodeRunner:
 
             def one(case, key):
                 obs, state = base.reset_case(key, case, env_params)
-                return greedy_gymnax_episode(base, apply_fn, params, obs, state, env_params,
-                                             key, max_steps, sender=True)
+                if env.multi_agent:
+                    return layout_episode(env, trainer.receiver.greedy_policy, params, obs,
+                                          state, max_steps)
+                return greedy_gymnax_episode(base, trainer.apply, params, obs, state,
+                                             env_params, key, max_steps, sender=True)
 
             return jax.vmap(one)(cases, keys)
 
@@ -116,7 +141,7 @@ class EpisodeRunner:
     def __call__(self, params, sharing: np.ndarray, cases: np.ndarray,
                  keys: jax.Array) -> dict[str, np.ndarray]:
         """params: leaves (R, ...); sharing (R,) bool; cases (R, S) int; keys (S,).
-        Returns {field: (R, S)} (`FIELDS` and "actions" (R, S, max_steps))."""
+        Returns {field: (R, S)} (`FIELDS` and "actions" (R, S, max_steps[, K]))."""
         count, num_starts = cases.shape
         rows = []
         for lo in range(0, count, self.batch_runs):
@@ -142,8 +167,8 @@ class EpisodeRunner:
 
 def greedy_cases(sender_params: bandit.BanditParams, context: np.ndarray,
                  omega: np.ndarray, allowed: np.ndarray) -> np.ndarray:
-    """(R, S) the learned senders' greedy cases: params leaves (R, ...), context (S, 8),
-    omega (R,), allowed (R, NUM_ARMS) bool (the cases each sender may choose)."""
+    """(R, S) the learned senders' greedy cases: params leaves (R, ...), context (S, D),
+    omega (R,), allowed (R, A) bool (the cases each sender may choose)."""
     choose = jax.jit(jax.vmap(bandit.greedy, in_axes=(0, None, 0, 0)))
     return np.asarray(choose(sender_params, jnp.asarray(context), jnp.asarray(omega),
                              jnp.asarray(allowed)))
@@ -201,41 +226,86 @@ def run_params_of(params, index: int):
     return jax.tree.map(lambda x: np.asarray(x[index]), params)
 
 
-def cross_check(params, runs: Sequence[dict], cases: dict[int, np.ndarray],
-                episodes: dict[int, dict[str, np.ndarray]], starts: dict[str, Any],
-                num_starts: int, max_steps: int) -> dict[str, Any]:
+def _played(actions) -> list[list[int]]:
+    """The actions of an episode's steps, (steps, K) as lists: -1 rows (after its end) left
+    out; `actions` (T,) or (T, K), or a list of the steps' actions."""
+    actions = np.asarray(actions).reshape(len(actions), -1)
+    return actions[actions[:, 0] >= 0].tolist()
+
+
+def _paper_reference(env: IntentChoice, trainer, params, runs, pairs, starts,
+                     max_steps: int) -> list[dict[str, Any]]:
+    """The paper's scenario in highway-env: one `reference_episode` per (run, start, case)."""
+    from jaxmerge.reference import IntentMergeEnv
+
+    del env, trainer
+    reference = IntentMergeEnv()
+    out = [reference_episode(reference, run_params_of(params, r)["receiver"],
+                             start_scenario(starts["s"][s], starts["speed"][s], case,
+                                            runs[r]["sharing"]), max_steps)
+           for r, s, case in pairs]
+    reference.close()
+    return out
+
+
+def _layout_reference(env: IntentChoice, trainer, params, runs, pairs, starts,
+                      max_steps: int) -> list[dict[str, Any]]:
+    """A layout in highway-env: each run's starts (every checked run has as many) from their
+    `layout.Episode`s (`MultiAgentMerge.start_episode` of the JAX start's key), replayed
+    together (`train.agents.mapqn.reference.reference_episodes`)."""
+    from train.agents.mapqn.reference import reference_episodes
+
+    checked = list(dict.fromkeys(r for r, _, _ in pairs))
+    episodes = [[env.env.start_episode(starts["keys"][s], [name for name, _ in env.cases[case]],
+                                       [trigger for _, trigger in env.cases[case]],
+                                       bool(runs[r]["sharing"]))
+                 for q, s, case in pairs if q == r] for r in checked]
+    receivers = jax.tree.map(lambda x: np.asarray(x)[np.asarray(checked)], params["receiver"])
+    ref = reference_episodes(trainer.receiver, receivers, episodes, max_steps, senders=True)
+    senders = env.layout.group_slices()["senders"]
+    position = {r: 0 for r in checked}
+    out = []
+    for r, _, _ in pairs:
+        i, e = checked.index(r), position[r]
+        position[r] += 1
+        out.append({"receiver_return": float(np.mean(ref["return"][i, e])),
+                    "sender_return": float(np.mean(ref["sender_return"][i, e])),
+                    "receiver_crashed": bool(np.any(ref["crashed"][i, e])),
+                    "sender_crashed": bool(np.any(ref["vehicle_crashed"][i, e][senders])),
+                    "actions": ref["actions"][i, e]})
+    return out
+
+
+def cross_check(env: IntentChoice, trainer, params, runs: Sequence[dict],
+                cases: dict[int, np.ndarray], episodes: dict[int, dict[str, np.ndarray]],
+                starts: dict[str, Any], num_starts: int, max_steps: int) -> dict[str, Any]:
     """The first `num_starts` starts of the given runs again in highway-env, each with the
     case of its JAX episode; per episode both simulators' returns.
 
     Args:
+        env, trainer: the `IntentChoice` env and the runs' `Trainer`.
         params: the runs' result params, leaves (R, ...).
         cases: {run index: (S,) the case each start was played with}.
         episodes: {run index: {field: (S,)}} the JAX episodes.
     """
-    from jaxmerge.reference import IntentMergeEnv
-
-    env = IntentMergeEnv()
-    rows = []
-    for r, run_cases in cases.items():
-        receiver = run_params_of(params, r)["receiver"]
-        for s in range(min(num_starts, len(run_cases))):
-            case = int(run_cases[s])
-            scenario = start_scenario(starts["s"][s], starts["speed"][s], case, runs[r]["sharing"])
-            ref = reference_episode(env, receiver, scenario, max_steps)
-            jax_episode = {k: v[s] for k, v in episodes[r].items()}
-            jax_actions = [int(a) for a in jax_episode["actions"] if a >= 0]
-            rows.append({"run": r, "start": s, "case": CASE_LABELS[case],
-                         **{f"jax_{k}": float(jax_episode[k]) for k in ("receiver_return",
-                                                                         "sender_return")},
-                         **{f"reference_{k}": ref[k] for k in ("receiver_return",
-                                                               "sender_return")},
-                         "same_actions": jax_actions == ref["actions"],
-                         "same_crashes": (bool(jax_episode["receiver_crashed"]),
-                                          bool(jax_episode["sender_crashed"]))
-                         == (ref["receiver_crashed"], ref["sender_crashed"])})
-    env.close()
-    if not rows:
+    pairs = [(r, s, int(run_cases[s])) for r, run_cases in cases.items()
+             for s in range(min(num_starts, len(run_cases)))]
+    if not pairs:
         return {"episodes": []}
+    replay = _layout_reference if env.multi_agent else _paper_reference
+    rows = []
+    for (r, s, case), ref in zip(pairs, replay(env, trainer, params, runs, pairs, starts,
+                                               max_steps), strict=True):
+        jax_episode = {k: v[s] for k, v in episodes[r].items()}
+        rows.append({"run": r, "start": s, "case": env.labels[case],
+                     **{f"jax_{k}": float(jax_episode[k]) for k in ("receiver_return",
+                                                                     "sender_return")},
+                     **{f"reference_{k}": ref[k] for k in ("receiver_return",
+                                                           "sender_return")},
+                     "same_actions": _played(jax_episode["actions"]) == _played(ref["actions"]),
+                     "same_crashes": (bool(jax_episode["receiver_crashed"]),
+                                      bool(jax_episode["sender_crashed"]))
+                     == (ref["receiver_crashed"], ref["sender_crashed"])})
     diff = np.array([[row["jax_receiver_return"] - row["reference_receiver_return"],
                       row["jax_sender_return"] - row["reference_sender_return"]] for row in rows])
     return {"episodes": rows, "count": len(rows),
@@ -247,7 +317,7 @@ def cross_check(params, runs: Sequence[dict], cases: dict[int, np.ndarray],
 
 
 # ------------------------------------------------------------------------------ the whole
-def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict],
+def evaluate(env: IntentChoice, trainer, params, runs: Sequence[dict],
              config: ChoiceEvalConfig = ChoiceEvalConfig(),
              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Every run's episodes, the summaries and the highway-env cross-check; a JSON-ready
@@ -255,7 +325,8 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
 
     Args:
         env: the `IntentChoice` env.
-        apply_fn: the receiver's Q-network apply.
+        trainer: the runs' `train.agents.intent_choice.train.Trainer` (their receivers'
+            network).
         params: the runs' result params {"receiver", "sender"}, leaves (R, ...).
         runs: R dicts {"run", "seed", "sharing", "mode", "omega", "case", "group"}, the
             indices into params in "run".
@@ -268,7 +339,7 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
     test = jittered_starts(env, config.num_starts, config.seed)
     validation = (jittered_starts(env, config.validation_starts, config.seed + 1)
                   if config.validation_starts else None)
-    runner = EpisodeRunner(env, apply_fn, config.max_steps, config.batch_runs,
+    runner = EpisodeRunner(env, trainer, config.max_steps, config.batch_runs,
                            config.batch_starts)
     sharing = np.array([bool(run["sharing"]) for run in runs])
     by_mode = {mode: np.array([i for i, run in enumerate(runs) if run["mode"] == mode], int)
@@ -283,8 +354,8 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
     learn = by_mode["learn"]
     if learn.size:
         omega = np.array([runs[i]["omega"] for i in learn], np.float32)
-        allowed = np.array([np.isin(np.arange(bandit.NUM_ARMS),
-                                    allowed_cases(runs[i]) or np.arange(bandit.NUM_ARMS))
+        arms = np.arange(env.num_arms)
+        allowed = np.array([np.isin(arms, allowed_cases(runs[i], env.labels) or arms)
                             for i in learn])
         chosen = greedy_cases(jax.tree.map(lambda x: x[learn], params["sender"]),
                               test["context"], omega, allowed)
@@ -297,13 +368,13 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
         out = runner(subset(played), sharing[played], np.stack([cases[r] for r in played]),
                      test["keys"])
         episodes.update({int(r): {k: v[j] for k, v in out.items()} for j, r in enumerate(played)})
-    # The paper's runs play every case of every start: (10, S) per field.
+    # The paper's runs play every case of every start: (cases, S) per field.
     paper_episodes: dict[int, dict[str, np.ndarray]] = {}
     paper = by_mode["paper"]
     if paper.size:
         per_case = [runner(subset(paper), sharing[paper],
                            np.full((paper.size, num_starts), k, np.int32), test["keys"])
-                    for k in range(bandit.NUM_ARMS)]
+                    for k in range(env.num_arms)]
         paper_episodes = {int(r): {k: np.stack([c[k][j] for c in per_case])
                                    for k in per_case[0]} for j, r in enumerate(paper)}
     validation_episodes: dict[int, dict[str, np.ndarray]] = {}
@@ -324,12 +395,13 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
     if config.reference_starts:
         start_time = time.perf_counter()
         checked = {r: cases[r] for r in learn}
-        checked.update({int(r): np.arange(num_starts) % bandit.NUM_ARMS for r in paper})
+        checked.update({int(r): np.arange(num_starts) % env.num_arms for r in paper})
         jax_side = dict(episodes)
-        jax_side.update({r: {k: v[np.arange(num_starts) % bandit.NUM_ARMS, np.arange(num_starts)]
+        jax_side.update({r: {k: v[np.arange(num_starts) % env.num_arms, np.arange(num_starts)]
                              for k, v in paper_episodes[r].items()} for r in paper_episodes})
-        reference = cross_check(params, runs, {int(r): checked[r] for r in checked}, jax_side,
-                                test, config.reference_starts, config.max_steps)
+        reference = cross_check(env, trainer, params, runs,
+                                {int(r): checked[r] for r in checked}, jax_side, test,
+                                config.reference_starts, config.max_steps)
         timing["reference_s"] = time.perf_counter() - start_time
         if reference["episodes"]:
             say(f"highway-env cross-check: {reference['count']} episodes, max |JAX - highway-env|"
@@ -344,9 +416,10 @@ def evaluate(env: IntentChoice, apply_fn: Callable, params, runs: Sequence[dict]
                 for r, fields in d.items()}
 
     evaluation = {
-        "cases": list(CASE_LABELS),
-        "paper_case_probabilities": PAPER_CASE_PROBABILITIES.tolist(),
-        "context_labels": list(CONTEXT_LABELS),
+        **({} if not env.multi_agent else {"layout": env.layout.name}),
+        "cases": list(env.labels),
+        "paper_case_probabilities": env.case_probabilities.tolist(),
+        "context_labels": list(env.context_labels),
         "config": dataclasses.asdict(config),
         "runs": [dict(run) for run in runs],
         "starts": {"context": test["context"].tolist(), "s": test["s"].tolist(),

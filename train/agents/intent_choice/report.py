@@ -11,10 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from train.agents.intent_choice import bandit
 from train.agents.intent_choice.evaluate import reference_episode, run_params_of, start_scenario
 from train.agents.intent_choice.summary import START_DEPENDENCE_MARGIN
-from train.evaluation import CASE_LABELS
 from train.run_folder import atomic_write
 
 
@@ -32,9 +30,9 @@ def _policy_row(name: str, group: dict[str, Any]) -> str:
             f"{_ci(group['sender_crash_rate'], 100, 1)} |")
 
 
-def _top_choices(shares: Sequence[float], count: int = 3) -> str:
+def _top_choices(shares: Sequence[float], labels: Sequence[str], count: int = 3) -> str:
     order = np.argsort(shares)[::-1]
-    return ", ".join(f"{CASE_LABELS[k]} {100 * shares[k]:.0f} %" for k in order[:count]
+    return ", ".join(f"{labels[k]} {100 * shares[k]:.0f} %" for k in order[:count]
                      if shares[k] > 0)
 
 
@@ -43,19 +41,28 @@ def markdown(evaluation: dict[str, Any]) -> str:
     summary = evaluation["summary"]
     config = evaluation["config"]
     seeds = sorted({run["seed"] for run in evaluation["runs"]})
+    labels, layout = evaluation["cases"], evaluation.get("layout")
+    # Who crashes: the paper's two cars by name; a layout's as "a receiver" and "a sender".
+    receiver, sender = ("AV 1", "AV 2") if layout is None else ("receiver", "sender")
     lines = [
-        "# The sender chooses its intent: which intent to share, per omega",
+        "# The sender chooses its intent: which intent to share, per omega"
+        + ("" if layout is None else f" (layout {layout})"),
         "",
         f"{len(seeds)} seeds; every run evaluated on the same {config['num_starts']} jittered "
         "starts (the evaluation's own key); objective = sender's return + omega x receiver's "
-        "return; mean over seeds [95 % bootstrap CI over seeds, `train.stats.mean_ci`]; "
+        "return" + ("" if layout is None else " (each the mean over the layout's senders, "
+                    "and over its receivers; a crash % counts the episodes in which one of "
+                    "them crashed)")
+        + "; mean over seeds [95 % bootstrap CI over seeds, `train.stats.mean_ci`]; "
         "returns in reward units per episode; crash % = share of episodes.",
     ]
     restricted = sorted({run["cases"] for run in evaluation["runs"] if run.get("cases")})
     if restricted:
         lines += ["", "The learning senders choose among " + "; ".join(
-            c.replace("+", ", ") for c in restricted) + " only (`--cases`); the baselines "
-            "are the paper's random intent over all ten cases and every fixed case."]
+            c.replace("+", ", ") if layout is None else c for c in restricted)
+            + " only (`--cases`); the baselines are the paper's random intent over all "
+            + ("ten" if len(labels) == 10 else str(len(labels))) + " cases and every fixed "
+            "case."]
     for scenario, block in summary.items():
         title = "with intent sharing" if scenario == "sharing" else "without intent sharing"
         rows = list(block["omegas"].values())
@@ -70,13 +77,13 @@ def markdown(evaluation: dict[str, Any]) -> str:
             per_seed = {c: ctx["modal_case_per_seed"].count(c)
                         for c in dict.fromkeys(ctx["modal_case_per_seed"])}
             lines.append(
-                f"| {row['omega']:g} | {_top_choices(row['choice_shares'])} | "
+                f"| {row['omega']:g} | {_top_choices(row['choice_shares'], labels)} | "
                 + ", ".join(f"{c} ({n})" for c, n in per_seed.items())
                 + f" | {100 * ctx['off_modal_share']:.1f} % | {ctx['feature_label']} "
                 f"({max(ctx['mutual_information_bits']):.3f} bits) |")
         lines += ["", "### The learned choice against the baselines", "",
                   "| omega | policy | objective | sender's return | receiver's return | "
-                  "AV 1 crash % | AV 2 crash % |", "|---|---|---|---|---|---|---|"]
+                  f"{receiver} crash % | {sender} crash % |", "|---|---|---|---|---|---|---|"]
         for row in rows:
             omega = f"{row['omega']:g}"
             if "learned" in row:
@@ -110,7 +117,7 @@ def markdown(evaluation: dict[str, Any]) -> str:
             lines += ["", "### (b) Every fixed case, its own receiver", "",
                       "| case | sender's return | receiver's return | "
                       + " | ".join(f"objective, omega {w:g}" for w in omegas)
-                      + " | AV 1 crash % | AV 2 crash % |",
+                      + f" | {receiver} crash % | {sender} crash % |",
                       "|---|---|---|" + "---|" * len(omegas) + "---|---|"]
             for label, group in rows[0]["fixed"].items():
                 objectives = [_ci(row["fixed"][label]["objective"]) for row in rows]
@@ -141,12 +148,13 @@ def markdown(evaluation: dict[str, Any]) -> str:
             for row in learned_rows:
                 ctx = row["context"]
                 lines.append(f"| {row['omega']:g} | {ctx['feature_label']} | "
-                             + " | ".join(_top_choices(s, 2) for s in ctx["shares_by_bin"])
+                             + " | ".join(_top_choices(s, labels, 2)
+                                          for s in ctx["shares_by_bin"])
                              + " |")
             lines += ["", "### Targets", "",
                       "| omega | learned >= paper (difference [95 % CI]) | within 5 % of the "
                       "best fixed case | best case depends on the start / learned above every "
-                      "fixed case | AV 1 crashes <= paper | AV 2 crashes <= paper |",
+                      f"fixed case | {receiver} crashes <= paper | {sender} crashes <= paper |",
                       "|---|---|---|---|---|---|"]
             for row in learned_rows:
                 t = row["targets"]
@@ -177,8 +185,10 @@ def markdown(evaluation: dict[str, Any]) -> str:
                   f"{reference['max_abs_sender_difference']:.1e}."]
     lines += ["", "How: the learned sender picks the case with the largest predicted objective "
               "for each start's context (greedy, no exploration); the paper runs play every "
-              "case of every start, weighted as the paper draws them (IDLE 1/4, each other case "
-              "1/12); each fixed case is played by the receiver trained for it; (c) is chosen "
+              "case of every start, weighted as the "
+              + ("paper draws them (IDLE 1/4, each other case 1/12)" if layout is None
+                 else f"layout {layout} draws them (`Layout.case_weights`)")
+              + "; each fixed case is played by the receiver trained for it; (c) is chosen "
               "by the mean objective over seeds on the validation starts (another key), so "
               "its row is not biased by the choice; the 'optimistic' row is chosen on the "
               "evaluation starts themselves. Crash rates: each seed's share of episodes, then "
@@ -196,14 +206,15 @@ def trajectory_panels(evaluation: dict[str, Any], params) -> list[list[dict]] | 
 
     runs = evaluation["runs"]
     learned = [r for r in runs if r["mode"] == "learn"]
-    if not learned:
+    if not learned or evaluation.get("layout") is not None:  # drawn on the paper's layout
         return None
     omegas = sorted({r["omega"] for r in learned})
     low, high = omegas[0], omegas[-1]
     played = {int(k): np.asarray(v) for k, v in evaluation["cases_played"].items()}
-    starts = evaluation["starts"]
+    starts, labels = evaluation["starts"], evaluation["cases"]
+
     def modal(run):
-        return int(np.bincount(played[run], minlength=bandit.NUM_ARMS).argmax())
+        return int(np.bincount(played[run], minlength=len(labels)).argmax())
 
     # A seed whose selfish and cooperative senders differ in their most frequent case (else
     # in any case), and a start where each plays its most frequent one (else where they differ).
@@ -229,7 +240,7 @@ def trajectory_panels(evaluation: dict[str, Any], params) -> list[list[dict]] | 
     best = evaluation.get("summary", {}).get("sharing" if sharing else "no_sharing", {}).get(
         "omegas", {}).get(str(high), {}).get("best_fixed")
     if best is not None:  # the cooperative omega's best fixed case, with its own receiver
-        case = CASE_LABELS.index(best)
+        case = labels.index(best)
         run = next((r["run"] for r in runs if r["mode"] == "fixed" and r["case"] == case
                     and r["seed"] == seed and bool(r["sharing"]) == sharing), None)
         if run is not None:
@@ -243,7 +254,7 @@ def trajectory_panels(evaluation: dict[str, Any], params) -> list[list[dict]] | 
         end = episode["merge_step"] + 1 if episode["merge_step"] >= 0 else episode["length"] + 1
         outcome = (f"AV 1 merges at step {episode['merge_step']}" if episode["merge_step"] >= 0
                    else "no merge") + (", AV 1 crashes" if episode["receiver_crashed"] else "")
-        row.append({"title": f"{label}: {CASE_LABELS[case]}; {outcome}; returns AV 2 "
+        row.append({"title": f"{label}: {labels[case]}; {outcome}; returns AV 2 "
                              f"{episode['sender_return']:.2f}, AV 1 "
                              f"{episode['receiver_return']:.2f} (seed {seed}, start {start})",
                     **{k: episode[k][:end] for k in ("positions", "headings", "crashed")}})
@@ -262,11 +273,12 @@ def write_report(out, evaluation: dict[str, Any], params) -> str:
     out = Path(out)
     text = markdown(evaluation)
     atomic_write(out / "intent_choice.md", text)
-    plots.intent_choice_figure(out / "choices.png", evaluation["summary"], list(CASE_LABELS))
+    labels = list(evaluation["cases"])
+    plots.intent_choice_figure(out / "choices.png", evaluation["summary"], labels)
     learning = evaluation.get("training_choices")
     if learning:
         plots.sender_learning(out / "sender_learning.png", list(learning.values()),
-                              list(learning), list(CASE_LABELS))
+                              list(learning), labels)
     panels = trajectory_panels(evaluation, params)
     if panels is not None:
         plots.save_figure(render.figure2(panels), out / "trajectory.png", dpi="figure")

@@ -23,16 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from jaxmerge import scenario as sc
 from train import stats
-from train.agents.intent_choice import bandit
-from train.agents.intent_choice.env import PAPER_CASE_PROBABILITIES
-from train.evaluation import CASE_LABELS
 
-HUMAN_LABELS = tuple(f"human {i + 1} ({'left' if lane % 2 == 0 else 'right'} lane, {s:g} m)"
-                     for i, (lane, s, _) in enumerate(sc.HUMAN_STARTS))
-CONTEXT_LABELS = tuple(f"{h}: start offset" for h in HUMAN_LABELS) + tuple(
-    f"{h}: speed offset" for h in HUMAN_LABELS)
 BIN_EDGES = (-1.0 / 3.0, 1.0 / 3.0)  # terciles of a context value in [-1, 1]
 BIN_LABELS = ("low (< -1/3)", "middle", "high (> 1/3)")
 
@@ -54,13 +46,14 @@ def _per_seed(fields: dict[str, np.ndarray], omega: float) -> dict[str, float]:
             "sender_crash_rate": float(np.mean(fields["sender_crashed"]))}
 
 
-def _paper_per_seed(fields: dict[str, np.ndarray], omega: float) -> dict[str, float]:
-    """The paper runs' expectations under its random intent: each case's mean over the
-    starts, weighted by `PAPER_CASE_PROBABILITIES`."""
+def _paper_per_seed(fields: dict[str, np.ndarray], omega: float,
+                    probabilities: Sequence[float]) -> dict[str, float]:
+    """The paper runs' expectations under the layout's random draw: each case's mean over the
+    starts (fields (cases, S)), weighted by the draw's `probabilities` (cases,)."""
     per_case = [_per_seed({k: v[c] for k, v in fields.items()}, omega)
-                for c in range(bandit.NUM_ARMS)]
-    return {k: float(sum(p * row[k] for p, row in zip(PAPER_CASE_PROBABILITIES, per_case,
-                                                          strict=True))) for k in per_case[0]}
+                for c in range(len(probabilities))]
+    return {k: float(sum(p * row[k] for p, row in zip(probabilities, per_case, strict=True)))
+            for k in per_case[0]}
 
 
 METRICS = ("objective", "sender_return", "receiver_return", "receiver_crash_rate",
@@ -71,9 +64,9 @@ def _group(values: list[dict[str, float]]) -> dict[str, Any]:
     return {k: _interval([v[k] for v in values]) for k in METRICS}
 
 
-def _mutual_information(bins: np.ndarray, choices: np.ndarray) -> float:
+def _mutual_information(bins: np.ndarray, choices: np.ndarray, num_cases: int) -> float:
     """I(bin; choice) in bits, from the empirical joint distribution."""
-    joint = np.zeros((len(BIN_LABELS), bandit.NUM_ARMS))
+    joint = np.zeros((len(BIN_LABELS), num_cases))
     np.add.at(joint, (bins, choices), 1.0)
     joint /= joint.sum()
     outer = joint.sum(1, keepdims=True) * joint.sum(0, keepdims=True)
@@ -81,26 +74,29 @@ def _mutual_information(bins: np.ndarray, choices: np.ndarray) -> float:
     return float(np.sum(joint[nonzero] * np.log2(joint[nonzero] / outer[nonzero])))
 
 
-def context_dependence(choices: np.ndarray, context: np.ndarray) -> dict[str, Any]:
-    """How the learned choices (seeds, S) depend on the start (context (S, 8)): per context
+def context_dependence(choices: np.ndarray, context: np.ndarray, labels: Sequence[str],
+                       context_labels: Sequence[str]) -> dict[str, Any]:
+    """How the learned choices (seeds, S) depend on the start (context (S, D)): per context
     value, the mutual information between its tercile and the choice (pooled over seeds); for
     the one with the most, the choice shares per tercile; and the share of (seed, start)
-    pairs whose choice is not their seed's most frequent one."""
-    bins = np.digitize(context, BIN_EDGES)  # (S, 8) in 0..2
+    pairs whose choice is not their seed's most frequent one. `labels`: the cases',
+    `context_labels`: the D context values'."""
+    num_cases = len(labels)
+    bins = np.digitize(context, BIN_EDGES)  # (S, D) in 0..2
     info = [_mutual_information(np.broadcast_to(bins[:, j], choices.shape).ravel(),
-                                choices.ravel()) for j in range(context.shape[1])]
+                                choices.ravel(), num_cases) for j in range(context.shape[1])]
     best = int(np.argmax(info))
     shares = []
     for b in range(len(BIN_LABELS)):
         picked = choices[:, bins[:, best] == b]
-        counts = np.bincount(picked.ravel(), minlength=bandit.NUM_ARMS)
+        counts = np.bincount(picked.ravel(), minlength=num_cases)
         shares.append((counts / max(picked.size, 1)).tolist())
-    modal = np.array([np.bincount(row, minlength=bandit.NUM_ARMS).argmax() for row in choices])
+    modal = np.array([np.bincount(row, minlength=num_cases).argmax() for row in choices])
     return {"mutual_information_bits": info, "feature": best,
-            "feature_label": CONTEXT_LABELS[best], "bins": list(BIN_LABELS),
+            "feature_label": context_labels[best], "bins": list(BIN_LABELS),
             "shares_by_bin": shares,
             "off_modal_share": float(np.mean(choices != modal[:, None])),
-            "modal_case_per_seed": [CASE_LABELS[m] for m in modal]}
+            "modal_case_per_seed": [labels[m] for m in modal]}
 
 
 def start_dependence(objective: np.ndarray) -> dict[str, float]:
@@ -136,13 +132,15 @@ def summarise(evaluation: dict[str, Any]) -> dict[str, Any]:
                   for r, f in evaluation["validation_episodes"].items()}
     played = {int(r): np.asarray(c) for r, c in evaluation["cases_played"].items()}
     context = np.asarray(evaluation["starts"]["context"])
+    labels, context_labels = evaluation["cases"], evaluation["context_labels"]
+    num_cases, weights = len(labels), evaluation["paper_case_probabilities"]
     omegas = sorted({run["omega"] for run in runs if run["mode"] == "learn"})
     out: dict[str, Any] = {}
     for sharing in sorted({bool(run["sharing"]) for run in runs}, reverse=True):
         scenario: dict[str, Any] = {"omegas": {}}
         mine = [i for i, run in enumerate(runs) if bool(run["sharing"]) == sharing]
         fixed = {k: [i for i in mine if runs[i]["mode"] == "fixed" and runs[i]["case"] == k]
-                 for k in range(bandit.NUM_ARMS)}
+                 for k in range(num_cases)}
         fixed = {k: v for k, v in fixed.items() if v}
         paper = [i for i in mine if runs[i]["mode"] == "paper"]
         for omega in omegas:
@@ -150,26 +148,27 @@ def summarise(evaluation: dict[str, Any]) -> dict[str, Any]:
             learned = [i for i in mine if runs[i]["mode"] == "learn" and runs[i]["omega"] == omega]
             if learned:
                 choices = np.stack([played[i] for i in learned])
-                counts = np.bincount(choices.ravel(), minlength=bandit.NUM_ARMS)
+                counts = np.bincount(choices.ravel(), minlength=num_cases)
                 row["learned"] = _group([_per_seed(episodes[i], omega) for i in learned])
                 row["choice_shares"] = (counts / counts.sum()).tolist()
-                row["context"] = context_dependence(choices, context)
+                row["context"] = context_dependence(choices, context, labels, context_labels)
             if paper:
-                row["paper"] = _group([_paper_per_seed(paper_episodes[i], omega) for i in paper])
+                row["paper"] = _group([_paper_per_seed(paper_episodes[i], omega, weights)
+                                       for i in paper])
                 # Every case played by the paper's receiver (trained on random intents).
                 row["paper_by_case"] = {
-                    CASE_LABELS[c]: _group([_per_seed({k: v[c] for k, v in
-                                                       paper_episodes[i].items()}, omega)
-                                            for i in paper]) for c in range(bandit.NUM_ARMS)}
+                    labels[c]: _group([_per_seed({k: v[c] for k, v in
+                                                  paper_episodes[i].items()}, omega)
+                                       for i in paper]) for c in range(num_cases)}
             if fixed:
-                row["fixed"] = {CASE_LABELS[k]: _group([_per_seed(episodes[i], omega) for i in v])
+                row["fixed"] = {labels[k]: _group([_per_seed(episodes[i], omega) for i in v])
                                 for k, v in fixed.items()}
-                means = {k: row["fixed"][CASE_LABELS[k]]["objective"]["mean"] for k in fixed}
-                row["best_fixed_on_evaluation"] = CASE_LABELS[max(means, key=means.get)]
+                means = {k: row["fixed"][labels[k]]["objective"]["mean"] for k in fixed}
+                row["best_fixed_on_evaluation"] = labels[max(means, key=means.get)]
                 if validation:
                     chosen = {k: np.mean([_per_seed(validation[i], omega)["objective"]
                                           for i in v]) for k, v in fixed.items()}
-                    row["best_fixed"] = CASE_LABELS[max(chosen, key=chosen.get)]
+                    row["best_fixed"] = labels[max(chosen, key=chosen.get)]
                     row["best_fixed_chosen_on"] = "validation starts"
                 else:
                     row["best_fixed"] = row["best_fixed_on_evaluation"]
@@ -181,7 +180,8 @@ def summarise(evaluation: dict[str, Any]) -> dict[str, Any]:
                     row["start_dependence"] = start_dependence(objective)
             row["targets"] = targets(row, learned_runs=[_per_seed(episodes[i], omega)
                                                         for i in learned] if learned else None,
-                                     paper_runs=[_paper_per_seed(paper_episodes[i], omega)
+                                     paper_runs=[_paper_per_seed(paper_episodes[i], omega,
+                                                                 weights)
                                                  for i in paper] if paper else None)
             scenario["omegas"][str(omega)] = row
         out["sharing" if sharing else "no_sharing"] = scenario
@@ -232,9 +232,9 @@ def targets(row: dict[str, Any], learned_runs, paper_runs) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------ the report
 def training_choices(metrics: dict[str, np.ndarray], runs: Sequence[dict]) -> dict[str, list]:
-    """{group label: (T, NUM_ARMS) finished training episodes per iteration and case, summed
+    """{group label: (T, cases) finished training episodes per iteration and case, summed
     over the group's runs} of the learning runs, from a phase's per-iteration metrics."""
-    counts = np.asarray(metrics["case_counts"])  # (R, T, NUM_ARMS)
+    counts = np.asarray(metrics["case_counts"])  # (R, T, cases)
     learned = [(i, r) for i, r in enumerate(runs) if r["mode"] == "learn"]
     groups = list(dict.fromkeys((r["group"], bool(r["sharing"])) for _, r in learned))
     return {group + ("" if sharing else ", no sharing"): counts[

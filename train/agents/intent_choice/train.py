@@ -1,13 +1,15 @@
-"""The joint loop: the sender's bandit and the receiver's PQN learning at the same time, the
-whole run one `lax.scan`, vmapped over runs (seeds x omegas x sharing x modes).
+"""The joint loop: the senders' bandit and the receivers' PQN learning at the same time, the
+whole run one `lax.scan`, vmapped over runs (seeds x omegas x sharing x modes). The receivers'
+learner is PQN on the paper's scenario (one receiver) and the multi-agent PQN
+(`train.agents.mapqn`) on a layout, as the config's receiver says.
 
 One iteration t:
 
 1. the env params get the sender's current bandit and its epsilon at t
    (`bandit.epsilon`); every env that starts an episode in this iteration's rollout picks
    its case with them (`IntentChoice.reset`);
-2. one PQN iteration of the receiver on that env (`train.agents.pqn.train.Trainer.
-   step_with_rollout`: rollout, Q(lambda) targets, replay, updates), unchanged;
+2. one iteration of the receivers' learner on that env (`step_with_rollout` of PQN's or the
+   multi-agent PQN's `Trainer`: rollout, Q(lambda) targets, replay, updates), unchanged;
 3. the episodes that finished in the rollout (their context, case, the sender's and the
    receiver's returns) update the bandit (`bandit.update`), in runs whose mode is `LEARN`
    (the baselines' bandits stay untrained: their choice does not read it).
@@ -28,14 +30,19 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from jaxmerge.env import MultiAgentMerge
+from jaxmerge.layout import LAYOUTS
 from train.agents.intent_choice import bandit
 from train.agents.intent_choice.config import IntentChoiceConfig
-from train.agents.intent_choice.env import LEARN, ChoiceParams, IntentChoice
+from train.agents.intent_choice.env import EPISODE_INFO, LEARN, ChoiceParams, IntentChoice
+from train.agents.mapqn import train as mapqn_train
+from train.agents.mapqn.config import MAPQNConfig
 from train.agents.pqn import train as pqn_train
 from train.batched import TrainerBase
 
-METRIC_NAMES = pqn_train.METRIC_NAMES + ("sender_return_sum", "sender_crashes",
-                                         "sender_epsilon", "case_counts")
+SENDER_METRIC_NAMES = ("sender_return_sum", "sender_crashes", "sender_epsilon", "case_counts")
+# The paper's (a PQN receiver); a multi-agent receiver's run has its learner's names first.
+METRIC_NAMES = pqn_train.METRIC_NAMES + SENDER_METRIC_NAMES
 
 
 @flax.struct.dataclass
@@ -75,8 +82,10 @@ class Trainer(TrainerBase):
     """The joint learner (`train.batched.TrainerBase`: `run`, `train`, `batched` from it).
 
     Args:
-        config: the receiver's PQN config and the bandit's numbers.
-        env: an `IntentChoice` (default: over `jaxmerge.IntentMerge()`).
+        config: the receivers' config (PQN's, or the multi-agent PQN's with its layout) and
+            the bandit's numbers.
+        env: an `IntentChoice` (default: over `jaxmerge.IntentMerge()` for a PQN receiver,
+            over the layout's `MultiAgentMerge` for a multi-agent one).
         env_params: default run params (`IntentChoice.default_params`: the paper's setting).
         mesh: a ("run", "env") mesh or None.
     """
@@ -89,8 +98,27 @@ class Trainer(TrainerBase):
 
     def __init__(self, config: IntentChoiceConfig, env: IntentChoice | None = None,
                  env_params: ChoiceParams | None = None, mesh=None):
-        super().__init__(config, IntentChoice() if env is None else env, env_params, mesh)
-        self.receiver = pqn_train.Trainer(config.receiver, self.env, self.env_params, mesh)
+        multi_agent = isinstance(config.receiver, MAPQNConfig)
+        if env is None:
+            env = IntentChoice(MultiAgentMerge(LAYOUTS[config.receiver.layout]) if multi_agent
+                               else None)
+        if env.multi_agent != multi_agent or (
+                multi_agent and env.layout.name != config.receiver.layout):
+            raise ValueError(f"the receivers' config ({config.receiver.algorithm}"
+                             + (f", layout {config.receiver.layout}" if multi_agent else "")
+                             + f") does not fit the env (layout {env.layout.name})")
+        super().__init__(config, env, env_params, mesh)
+        if multi_agent:
+            self.receiver = mapqn_train.Trainer(config.receiver, self.env, self.env_params, mesh)
+            self.receiver.rollout_info = EPISODE_INFO
+        else:
+            self.receiver = pqn_train.Trainer(config.receiver, self.env, self.env_params, mesh)
+        self.metric_names = self.receiver.metric_names + SENDER_METRIC_NAMES
+
+    @property
+    def input_dim(self) -> int:
+        """The receivers' network input (the checkpoint's `obs_dim`)."""
+        return self.receiver.input_dim
 
     def apply(self, params, obs: jax.Array) -> jax.Array:
         """The receiver's Q-values (..., num_actions) of obs (..., obs_dim); `params` is a
@@ -106,15 +134,16 @@ class Trainer(TrainerBase):
         """A fresh run: an untrained bandit, the receiver's PQN init; the first episodes'
         cases are chosen at epsilon(0) (uniform at the default 1)."""
         run_params = self.env_params if env_params is None else env_params
-        sender = bandit.init()
+        sender = bandit.init(self.env.num_arms, self.env.context_dim)
         receiver = self.receiver.init(key, self._env_params(run_params, sender, 0, self.hyper))
         return JointState(receiver=receiver, sender=sender)
 
     def step(self, state: JointState, t: jax.Array, env_params: ChoiceParams | None = None,
              hyper: Hyper | None = None):
         """One iteration t (module docstring). Returns (state, metrics of it): PQN's, and the
-        finished episodes' sender returns and AV 2 crashes (sums), the sender's epsilon, and
-        `case_counts` (NUM_ARMS,), the finished episodes per case."""
+        finished episodes' senders' returns (each episode's mean over the senders) and
+        episodes with a sender crash (sums), the senders' epsilon, and `case_counts` (A,),
+        the finished episodes per case."""
         run_params = self.env_params if env_params is None else env_params
         h = self.hyper if hyper is None else hyper
         params = self._env_params(run_params, state.sender, t, h)
@@ -122,16 +151,22 @@ class Trainer(TrainerBase):
                                                                      h.receiver)
         done = rollout["done"].reshape(-1).astype(jnp.float32)
         case = rollout["episode_case"].reshape(-1).astype(jnp.int32)
-        returns = jnp.stack([rollout["episode_sender_return"].reshape(-1),
-                             rollout["episode_return"].reshape(-1)], axis=-1)
-        context = rollout["episode_context"].reshape(-1, bandit.CONTEXT_DIM)
+        # Per finished episode (zero elsewhere): the senders' and the receivers' returns, each
+        # the mean over them (PQN's rollout has the one receiver's; the multi-agent PQN's its K
+        # receivers' returns while active, and the M senders' returns).
+        receivers = (rollout["return"].mean(-1) if self.env.multi_agent
+                     else rollout["episode_return"])
+        senders = rollout["episode_sender_return"]
+        senders = senders.mean(-1) if self.env.multi_agent else senders
+        returns = jnp.stack([senders.reshape(-1), receivers.reshape(-1)], axis=-1)
+        context = rollout["episode_context"].reshape(-1, self.env.context_dim)
         learn = (run_params.mode == LEARN).astype(jnp.float32)
         sender = bandit.update(state.sender, context, case, returns, done * learn, h.sender)
         metrics = dict(metrics,
-                       sender_return_sum=jnp.sum(rollout["episode_sender_return"]),
+                       sender_return_sum=jnp.sum(senders),
                        sender_crashes=jnp.sum(rollout["episode_sender_crashed"]),
                        sender_epsilon=params.epsilon,
-                       case_counts=jnp.sum(jax.nn.one_hot(case, bandit.NUM_ARMS)
+                       case_counts=jnp.sum(jax.nn.one_hot(case, self.env.num_arms)
                                            * done[:, None], axis=0))
         return JointState(receiver=receiver, sender=sender), metrics
 

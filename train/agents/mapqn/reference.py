@@ -52,7 +52,8 @@ def policy_inputs(obs: Sequence[np.ndarray], obs_shape: tuple[int, int]) -> np.n
 
 def reference_episodes(trainer, params, episodes: Sequence[Sequence[Episode]],
                        max_steps: int = sc.MAX_EPISODE_STEPS,
-                       progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                       progress: Callable[[str], None] | None = None,
+                       senders: bool = False) -> dict[str, Any]:
     """R runs' greedy episodes in highway-env (`MultiAgentMergeEnv`), through
     `train.episodes.replay_greedy` (the runs share the steps where their actions agree).
 
@@ -62,6 +63,7 @@ def reference_episodes(trainer, params, episodes: Sequence[Sequence[Episode]],
         params: the runs' parameters, leaves (R, ...).
         episodes: per run, its E starts (each `Episode` with the run's sharing).
         progress: called with a line now and then.
+        senders: also the senders' returns (`replay_greedy`'s "sender_return").
 
     Returns `replay_greedy`'s figures (R, E, ...) and "simulated_steps".
     """
@@ -74,7 +76,7 @@ def reference_episodes(trainer, params, episodes: Sequence[Sequence[Episode]],
         return greedy(run_params, policy_inputs(obs, obs_shape), avail)
 
     env = MultiAgentMergeEnv(trainer.env.layout)
-    out = replay_greedy(env, policy, params, episodes, max_steps, progress)
+    out = replay_greedy(env, policy, params, episodes, max_steps, progress, senders)
     env.close()
     return out
 

@@ -90,6 +90,9 @@ class Trainer(pqn_train.Trainer):
     "episode_terminated", "episode_length", "episode_crashed", "episode_merged")."""
 
     metric_names = METRIC_NAMES
+    # Further `info` entries of the finished episodes the rollout keeps (zero where none
+    # ended), for a learner built on this one (the intent-choice learner's senders).
+    rollout_info: tuple[str, ...] = ()
 
     def __init__(self, config: MAPQNConfig, env=None, env_params=None, mesh=None):
         if not isinstance(config, MAPQNConfig):
@@ -187,7 +190,7 @@ class Trainer(pqn_train.Trainer):
         "done" (the episode's), "after" (inputs of the state after the step: a finished
         episode's last one), "after_avail" (K, A), and the finished episodes' "return" (K,)
         (each receiver's, while active), "length", "crashed" (any receiver), "merged" (the
-        share of receivers), zero where no episode ended."""
+        share of receivers), and those of `rollout_info`, zero where no episode ended."""
         c, env = self.config, self.env
         explore_key = jax.random.fold_in(state.explore_key, t)
         env_key = jax.random.fold_in(state.env_key, t)
@@ -221,6 +224,9 @@ class Trainer(pqn_train.Trainer):
                 "crashed": (done & jnp.any(info["episode_crashed"], axis=-1)).astype(
                     jnp.float32),
                 "merged": jnp.where(done, jnp.mean(info["episode_merged"], axis=-1), 0.0),
+                **{name: jnp.where(done.reshape(done.shape + (1,) * (info[name].ndim - 1)),
+                                   info[name], 0).astype(jnp.float32)
+                   for name in self.rollout_info},
             }
             active = jnp.where(done[:, None], True, continuing)
             running = jnp.where(done[:, None], 0.0, running)
