@@ -78,8 +78,9 @@ PAPER_LAYOUT = "paper"
 # Iterations of the fixed-case receivers (baseline b): one case is learnt in fewer iterations
 # than ten (measured: docs/intent_choice.md, "Budget and adaptation, measured").
 FIXED_ITERATIONS = 96
-# ms per run and iteration of the PQN preset (64 envs), measured on the project's 2-core CPU
-# with no other job (docs/intent_choice.md): the estimate printed before training.
+# ms per run and iteration of the PQN preset (64 envs) on the paper's scenario, measured on
+# the project's 2-core CPU with no other job (docs/intent_choice.md): the estimate printed
+# before training (none on a layout: the progress lines measure it).
 MS_PER_RUN_ITERATION = 22.0
 
 
@@ -306,10 +307,11 @@ def run_phases(args: argparse.Namespace, env: IntentChoice, plan: list[dict], ou
         f" phases: " + "; ".join(
             f"{p['name']} ({w // p['config'].num_iterations} runs x "
             f"{p['config'].num_iterations} iterations)" for p, w in zip(plan, work, strict=True)))
-    log(f"estimated training time ~{sum(work) * MS_PER_RUN_ITERATION / 1000 / 60:.1f} min "
-        f"({sum(work):,} run-iterations at the {MS_PER_RUN_ITERATION:g} ms each measured on a "
-        f"quiet 2-core CPU), plus compilation (~30 s per phase) and evaluation; the progress "
-        f"lines measure it on this machine")
+    if args.layout == PAPER_LAYOUT:  # the measured cost is the paper's scenario's
+        log(f"estimated training time ~{sum(work) * MS_PER_RUN_ITERATION / 1000 / 60:.1f} min "
+            f"({sum(work):,} run-iterations at the {MS_PER_RUN_ITERATION:g} ms each measured "
+            f"on a quiet 2-core CPU), plus compilation (~30 s per phase) and evaluation; the "
+            f"progress lines measure it on this machine")
     write_json(out / "config.json", {
         **stamp, "algorithm": "intent_choice", "layout": args.layout,
         "omegas": list(args.omega),
