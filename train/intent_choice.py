@@ -52,7 +52,7 @@ from train import agents
 from train.agents.intent_choice import evaluate as ev
 from train.agents.intent_choice import report, summary
 from train.agents.intent_choice.config import IntentChoiceConfig
-from train.agents.intent_choice.env import IntentChoice
+from train.agents.intent_choice.env import IntentChoice, cases_separator
 from train.agents.intent_choice.train import Trainer
 from train.checkpoint import CheckpointError
 from train.dqn import (
@@ -237,10 +237,7 @@ def phases(args: argparse.Namespace, env: IntentChoice) -> list[dict]:
         config = config.with_iterations(args.iterations)
     if args.cases:
         check_cases(args.cases, env)
-    # The allowed cases of a run, "+"-joined on the paper's layout (as its runs were written),
-    # ","-joined where a case label has a "+" of its own (`env.allowed_cases`).
-    separator = "+" if env.layout.num_senders == 1 else ","
-    restricted = {"cases": separator.join(args.cases)} if args.cases else {}
+    restricted = {"cases": cases_separator(env.labels).join(args.cases)} if args.cases else {}
     joint = [{"group": f"omega={w:g}", "mode": "learn", "omega": w, "case": None, **restricted}
              for w in args.omega] + [{"group": "paper", "mode": "paper", "omega": None,
                                       "case": None}]

@@ -59,15 +59,19 @@ EPISODE_INFO = ("episode_case", "episode_context", "episode_sender_return",
                 "episode_sender_crashed")
 
 
+def cases_separator(labels: Sequence[str]) -> str:
+    """How a run's "cases" joins the labels of its allowed cases: "+" on a layout of one
+    sender (as the paper's runs were written: "IDLE+LANE_LEFT@220"), "," where a label has a
+    "+" of its own (a case of several senders, "IDLE+FASTER@190")."""
+    return "," if any("+" in label for label in labels) else "+"
+
+
 def allowed_cases(run: dict[str, Any], labels: Sequence[str]) -> list[int] | None:
-    """The case indices a run's senders may choose from: its "cases" ("+"-joined labels of
-    the layout's cases, `labels`, e.g. "IDLE+LANE_LEFT@220"), or None (all) where it has
-    none. (A case of several senders is itself "+"-joined: the run's "cases" then separates
-    cases with ",".)"""
+    """The case indices a run's senders may choose from: its "cases" (labels of the layout's
+    cases, `labels`, joined by `cases_separator`), or None (all) where it has none."""
     if not run.get("cases"):
         return None
-    separator = "," if "," in run["cases"] or any("+" in label for label in labels) else "+"
-    return [list(labels).index(label) for label in run["cases"].split(separator)]
+    return [list(labels).index(label) for label in run["cases"].split(cases_separator(labels))]
 
 
 @flax.struct.dataclass
@@ -137,9 +141,10 @@ class IntentChoice:
             tuple(f"{name}: speed offset" for name in self.human_names)
         self._humans = layout.group_slices()["humans"]
         self._senders = layout.group_slices()["senders"]
-        # Each human's nominal x (every lane runs along +x: x = the lane's x0 + s) and speed,
-        # and the half-widths of its jitter (1 where it has none: its offset is then 0).
-        self._human_x = np.array([sc.LANES[h.lane].x0 + h.s for h in humans])
+        # Each human's lane start x0 (every lane runs along +x: x = x0 + s), nominal s and
+        # speed, and the half-widths of its jitter (1 where it has none: its offset is then 0).
+        self._human_x0 = np.array([sc.LANES[h.lane].x0 for h in humans])
+        self._human_s = np.array([h.s for h in humans])
         self._human_speed = np.array([h.speed for h in humans])
         self._s_scale = np.array([h.s_jitter or 1.0 for h in humans])
         self._speed_scale = np.array([h.speed_jitter or 1.0 for h in humans])
@@ -163,14 +168,18 @@ class IntentChoice:
         """The layout's own draw (`PAPER`), with sharing, before any learning."""
         return self.params(mode="paper")
 
+    def human_starts(self, state: EnvState) -> tuple[jax.Array, jax.Array]:
+        """The humans' (H,) s along their lanes (m) and (H,) speeds (m/s) in `state`."""
+        return (state.vehicles.position[self._humans, 0] - self._human_x0,
+                state.vehicles.speed[self._humans])
+
     def context_of(self, state: EnvState) -> jax.Array:
         """(context_dim,) float32, what the senders see of an episode's start: each human's
-        start offset from its nominal x (/ its s jitter, 5 m on the shipped layouts), then its
+        start offset from its nominal s (/ its s jitter, 5 m on the shipped layouts), then its
         speed offset (/ its speed jitter, 1 m/s), each in [-1, 1] (0 at the nominal start).
         Read back from the state at the reset (before any step)."""
-        x = state.vehicles.position[self._humans, 0]
-        speed = state.vehicles.speed[self._humans]
-        return jnp.concatenate([(x - self._human_x) / self._s_scale,
+        s, speed = self.human_starts(state)
+        return jnp.concatenate([(s - self._human_s) / self._s_scale,
                                 (speed - self._human_speed) / self._speed_scale]
                                ).astype(jnp.float32)
 

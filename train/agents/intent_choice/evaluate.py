@@ -75,13 +75,10 @@ def jittered_starts(env: IntentChoice, num: int, seed: int) -> dict[str, Any]:
     (num, H) the humans' s along their lanes (m), "speed": (num, H) their speeds (m/s)}."""
     keys = jax.random.split(jax.random.key(seed), num)
     params = env.env.default_params
-    humans = env.layout.group_slices()["humans"]
-    x0 = np.array([sc.LANES[h.lane].x0 for h in env.layout.humans])
 
     def one(key):
         state = env.env.reset_case(key, 0, params)[1]
-        return (env.context_of(state), state.vehicles.position[humans, 0] - x0,
-                state.vehicles.speed[humans])
+        return (env.context_of(state), *env.human_starts(state))
 
     context, s, speed = jax.device_get(jax.jit(jax.vmap(one))(keys))
     return {"keys": keys, "context": np.asarray(context), "s": np.asarray(s, np.float64),

@@ -32,10 +32,10 @@ import jax.numpy as jnp
 
 from jaxmerge.env import MultiAgentMerge
 from jaxmerge.layout import LAYOUTS
+from train import agents
 from train.agents.intent_choice import bandit
 from train.agents.intent_choice.config import IntentChoiceConfig
 from train.agents.intent_choice.env import EPISODE_INFO, LEARN, ChoiceParams, IntentChoice
-from train.agents.mapqn import train as mapqn_train
 from train.agents.mapqn.config import MAPQNConfig
 from train.agents.pqn import train as pqn_train
 from train.batched import TrainerBase
@@ -108,11 +108,9 @@ class Trainer(TrainerBase):
                              + (f", layout {config.receiver.layout}" if multi_agent else "")
                              + f") does not fit the env (layout {env.layout.name})")
         super().__init__(config, env, env_params, mesh)
-        if multi_agent:
-            self.receiver = mapqn_train.Trainer(config.receiver, self.env, self.env_params, mesh)
+        self.receiver = agents.make_trainer(config.receiver, self.env, self.env_params, mesh)
+        if multi_agent:  # PQN's rollout keeps every "episode_..." entry; the multi-agent one's:
             self.receiver.rollout_info = EPISODE_INFO
-        else:
-            self.receiver = pqn_train.Trainer(config.receiver, self.env, self.env_params, mesh)
         self.metric_names = self.receiver.metric_names + SENDER_METRIC_NAMES
 
     @property
